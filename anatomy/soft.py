@@ -9,20 +9,28 @@ time or patterns: the thorax decides where the carriers are.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from chainmail import RIGID, Body, Material
 
 from .binding import CarrierSpace, SlidingContact, SurfaceBinding
+from .cage import RigidPose
 from .geometry.meshing import edges_of
 from .geometry.spatial import TriangleIndex
-from .cage import RigidPose
 from .organ import Organ
 
-__all__ = ["Combined", "VertexFollower", "CartilageCoupler", "SheetSkins", "DiaphragmCoupler", "LungCoupler",
-           "DEFAULT_MATERIALS"]
+__all__ = [
+    "DEFAULT_MATERIALS",
+    "CartilageCoupler",
+    "Combined",
+    "DiaphragmCoupler",
+    "LungCoupler",
+    "Press",
+    "SheetSkins",
+    "VertexFollower",
+]
 
 #: Tissue limits as ratios of the rest offset (compression, stretch, shear). The diaphragm's are the 2008
 #: thesis's defaults; costal cartilage bends but hardly stretches; lung is the softest.
@@ -38,6 +46,98 @@ DEFAULT_MATERIALS = {
 #: by its attachments, so a weak pull lets held motion spread smoothly.
 RELAX_SWEEPS = 1
 RELAX_REST_PULL = 0.01
+#: After a press is lifted the dent must be gone within about 2 s (120 frames), so a body that still
+#: departs from its carrier by more than RECOVERING_M gets this many sweeps a frame, with a firmer pull.
+RECOVERY_SWEEPS = 4
+RECOVERY_REST_PULL = 0.05
+RECOVERING_M = 1e-5
+
+
+@dataclass(frozen=True)
+class Press:
+    """A stylus pressing one organ: the surface within ``radius_m`` of ``point`` is pushed by ``displacement``.
+
+    The pressed vertices move together, like the flat end of a blunt tip, and ChainMail shapes the dent
+    around them: each ring of neighbours follows as far as the tissue's shear limit requires, so the dent
+    is a cone as wide as the tissue makes it (a soft lung's narrow, a stiffer sheet's wide). Attachments
+    (wall and diaphragm bindings) near the tip let go, as the pleura lets the lung be pushed off the wall
+    locally.
+    """
+
+    key: str
+    organ_id: str
+    point: np.ndarray
+    displacement: np.ndarray
+    radius_m: float
+
+
+class PressedDeform:
+    """One coupler's ``deform`` with stylus presses as soft sponsors, which yield to the attachments.
+
+    A press the attachments cannot allow (pushing deeper than the tissue between can shear) would be a
+    ChainMail conflict, and the conflict policy makes every sponsor give way, the attachments too: the
+    diaphragm would leave the ribs. So a conflicting press is retried at half depth (up to
+    ``HALVINGS`` times, then dropped for that frame), and each press remembers the depth share that
+    worked and grows it again by ``REGROWTH`` a frame: the dent reaches the deepest the tissue allows within
+    a few frames, and no attachment ever moves for it. At most ``HALVINGS + 1`` deforms run in a frame,
+    and only while a press is too deep."""
+
+    HALVINGS = 3
+    REGROWTH = 1.25
+
+    #: Attachments let go out to this many times the cone the tissue's shear limit implies.
+    RELEASE_MARGIN = 1.5
+
+    def __init__(self, body: Body, mesh: Combined, material: Material, locked: np.ndarray | None = None) -> None:
+        self.body, self.mesh, self.locked = body, mesh, locked
+        self.cone_per_depth = self.RELEASE_MARGIN / max(material.shear, 1e-3)
+        self.shares: dict[str, float] = {}
+
+    def __call__(self, sponsors: np.ndarray, targets: np.ndarray, base: np.ndarray, presses):
+        self.shares = {p.key: self.shares.get(p.key, 1.0) for p in presses}
+        for key in self.shares:
+            self.shares[key] = min(1.0, self.shares[key] * self.REGROWTH)
+        for _ in range(self.HALVINGS + 1 if presses else 1):
+            scaled = [replace(p, displacement=self.shares[p.key] * p.displacement) for p in presses]
+            rows, goals = _pressed(self.mesh, base, sponsors, targets, scaled, self.cone_per_depth, self.locked)
+            result = self.body.deform(rows, goals, base=base)
+            if not result.conflicts or not presses:
+                return result
+            self.shares = {key: 0.5 * share for key, share in self.shares.items()}
+        # Still conflicting: show no dent this frame and start the next from the smaller share reached.
+        return self.body.deform(sponsors, targets, base=base)
+
+
+def _pressed(mesh: Combined, base: np.ndarray, sponsors: np.ndarray, targets: np.ndarray, presses,
+             cone_per_depth: float, locked: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Sponsors and targets with the presses added: released attachments dropped, pressed vertices added.
+
+    ``locked`` rows (the rigid tendon) are never pressed or released: a dent there would pull the whole
+    rigid region against its own attachments."""
+    if not presses:
+        return sponsors, targets
+    keep = np.ones(len(sponsors), dtype=bool)
+    pressed_rows, pressed_targets = [], []
+    lockmask = np.zeros(len(base), dtype=bool)
+    if locked is not None:
+        lockmask[locked] = True
+    for press in presses:
+        rows = np.arange(mesh.slice(press.organ_id).start, mesh.slice(press.organ_id).stop)
+        distance = np.linalg.norm(base[rows] - press.point, axis=1)
+        rows, distance = rows[~lockmask[rows]], distance[~lockmask[rows]]
+        depth = float(np.linalg.norm(press.displacement))
+        released = rows[distance <= press.radius_m + cone_per_depth * depth]
+        keep &= ~np.isin(sponsors, released)
+        inside = distance <= press.radius_m
+        if not inside.any():  # a tip smaller than the mesh spacing still presses the nearest vertex
+            inside = distance == distance.min()
+        pressed_rows.append(rows[inside])
+        pressed_targets.append(base[rows[inside]] + press.displacement)
+    rows = np.concatenate(pressed_rows)
+    rows, first = np.unique(rows, return_index=True)
+    goals = np.vstack(pressed_targets)[first]
+    keep &= ~np.isin(sponsors, rows)
+    return np.concatenate([sponsors[keep], rows]), np.vstack([targets[keep], goals])
 
 
 @dataclass(frozen=True)
@@ -79,9 +179,14 @@ class VertexFollower:
         return carrier_positions[self.nearest] + self.offset
 
 
-def _relax(body: Body, base=None) -> None:
+def _relax(body: Body, base=None, pressed: bool = False) -> None:
     # Sitting exactly on its base pose, a body has nothing to relax (the usual breathing frame).
-    if body.largest_displacement > 0.0:
+    largest = body.largest_displacement
+    if largest == 0.0:
+        return
+    if largest > RECOVERING_M and not pressed:
+        body.relax(iterations=RECOVERY_SWEEPS, base=base, rest_pull=RECOVERY_REST_PULL)
+    else:
         body.relax(iterations=RELAX_SWEEPS, base=base, rest_pull=RELAX_REST_PULL)
 
 
@@ -187,7 +292,9 @@ class DiaphragmCoupler:
 
     def __init__(self, organ: Organ, organs: Mapping[str, Organ], material: Material) -> None:
         self.organ = organ
+        self.mesh = Combined.of({organ.id: organ}, (organ.id,))
         self.body = Body.from_mesh(organ.vertices, organ.faces, material)
+        self.base = organ.vertices
         tendon = np.asarray(organ.vertex_sets["central_tendon"], dtype=np.int64)
         self.body.set_material(tendon, RIGID)
         attached = {carrier: np.asarray(ix, dtype=np.int64) for carrier, ix in organ.attachments.items()}
@@ -202,6 +309,7 @@ class DiaphragmCoupler:
             follower = VertexFollower(organ.vertices[indices], organs[carrier].vertices) if deforms else None
             self.groups.append((carrier, indices, follower))
         self.tendon = tendon
+        self._deform = PressedDeform(self.body, self.mesh, material, locked=tendon)
         self.sponsors = np.concatenate([tendon] + [g[1] for g in self.groups])
         # The breathing carrier (the base ChainMail measures from): the tendon's motion fades out across the
         # muscle to the margin's, so the flattening of the domes is not read as shear, and ChainMail handles
@@ -242,7 +350,8 @@ class DiaphragmCoupler:
         rotation = _rotation_y(roll) @ _rotation_x(pitch)
         return RigidPose(rotation, self.hinge - rotation @ self.hinge + np.array([0.0, 0.0, sink]))
 
-    def step(self, tendon: RigidPose, poses: Mapping[str, RigidPose], deformable: Mapping[str, np.ndarray]):
+    def step(self, tendon: RigidPose, poses: Mapping[str, RigidPose], deformable: Mapping[str, np.ndarray],
+             presses=()):
         rest = self.organ.vertices
         rim_targets = []
         for carrier, indices, follower in self.groups:
@@ -256,8 +365,9 @@ class DiaphragmCoupler:
         w = self.tendon_weight[:, None]
         base = rest + w * (tendon.apply(rest) - rest) + (1.0 - w) * (rim_targets - rim_rest)[self.nearest_rim_row]
         targets = np.vstack([tendon.apply(rest[self.tendon]), rim_targets])
-        self.last_result = self.body.deform(self.sponsors, targets, base=base)
-        _relax(self.body, base)
+        self.base = base
+        self.last_result = self._deform(self.sponsors, targets, base, presses)
+        _relax(self.body, base, pressed=bool(presses))
 
     def positions(self) -> np.ndarray:
         return self.body.positions
@@ -329,6 +439,8 @@ class LungCoupler:
         self.free = free
         self.blend_rows, self.blend_weights = _inverse_distance_blend(rest, free, self.sponsors, self.mesh,
                                                                       self.BLEND_NEIGHBOURS)
+        self.base = rest
+        self._deform = PressedDeform(self.body, self.mesh, material)
         self.last_result = None
 
     def targets(self, wall_positions: np.ndarray, floor_positions: np.ndarray) -> np.ndarray:
@@ -336,7 +448,7 @@ class LungCoupler:
                            self.mesh.vertices[self.fixed]])
         return parts[self._order]
 
-    def step(self, wall_positions: np.ndarray, floor_positions: np.ndarray) -> None:
+    def step(self, wall_positions: np.ndarray, floor_positions: np.ndarray, presses=()) -> None:
         rest = self.mesh.vertices
         targets = self.targets(wall_positions, floor_positions)
         motion = targets - rest[self.sponsors]
@@ -344,8 +456,9 @@ class LungCoupler:
         base[self.sponsors] = targets
         base[self.free] += np.einsum("fk,fkj->fj", self.blend_weights, motion[self.blend_rows])
         base[self.strip] = self.strip_contact.place(base[self.strip], wall_positions)
-        self.last_result = self.body.deform(self.sponsors, targets, base=base)
-        _relax(self.body, base)
+        self.base = base
+        self.last_result = self._deform(self.sponsors, targets, base, presses)
+        _relax(self.body, base, pressed=bool(presses))
 
     def positions(self) -> dict[str, np.ndarray]:
         return self.mesh.split(self.body.positions)

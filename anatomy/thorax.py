@@ -34,7 +34,7 @@ from .ids import rib_id
 from .measure import enclosed_volume
 from .organ import Organ
 from .rotations import rotation_matrix_from_vector, rotation_vector
-from .soft import DEFAULT_MATERIALS, CartilageCoupler, DiaphragmCoupler, LungCoupler, SheetSkins
+from .soft import DEFAULT_MATERIALS, CartilageCoupler, DiaphragmCoupler, LungCoupler, Press, SheetSkins
 
 __all__ = ["Thorax", "build_thorax", "load_thorax"]
 
@@ -50,6 +50,13 @@ EXAGGERATION_RANGE = (1.0, 10.0)
 #: Largest dome descent (or rise) the model commands, m: deep breaths reach 6-10 cm in life (Wade 1954);
 #: past it the lungs fall short of the pattern's volume, and the readouts show it.
 MAX_DOME_DESCENT_M = 0.10
+#: Organs a stylus can dent: the soft ChainMail bodies. Bone, the heart (rigid here) and the stiff
+#: cartilages are felt but do not visibly give.
+DENTABLE_IDS = ("lung_L", "lung_R", "diaphragm")
+#: Radius of the stylus tip's flat end, which presses the surface vertices under it.
+PRESS_RADIUS_M = 0.004
+#: Deepest dent the model takes; a stylus pushed further is felt (the force is clamped) but not followed.
+MAX_DENT_M = 0.03
 
 
 class Thorax:
@@ -62,7 +69,7 @@ class Thorax:
         chosen = {**DEFAULT_MATERIALS, **(materials or {})}
         unknown = set(chosen) - set(DEFAULT_MATERIALS)
         if unknown:
-            raise ValueError(f"materials: unknown tissue {sorted(unknown)[0]!r}; known: {sorted(DEFAULT_MATERIALS)}")
+            raise ValueError(f"materials: unknown tissue {min(unknown)!r}; known: {sorted(DEFAULT_MATERIALS)}")
         self._lock = threading.RLock()
         report("rib hinges", 0.0)
         self.cage = RibCage(self.organs)
@@ -92,6 +99,7 @@ class Thorax:
         self._exaggeration = 1.0
         self.time = 0.0
         self._held_fraction: float | None = None
+        self._presses: dict[str, Press] = {}
         self._feedback_ml = 0.0
         self.pattern = patterns.make_pattern("quiet")
         self._positions: dict[str, np.ndarray] = {}
@@ -141,6 +149,66 @@ class Thorax:
             self._solve(target, settle=False, dt=dt)
 
     # ---------------------------------------------------------------------------------------------
+    # Touch: a stylus denting the soft organs
+
+    def press(self, organ_id: str, point, displacement, key: str = "stylus",
+              radius_m: float = PRESS_RADIUS_M) -> None:
+        """Push the surface of a soft organ (``DENTABLE_IDS``) near ``point`` by ``displacement`` (m), from
+        the next frame on, until :meth:`lift` with the same ``key``; a new press with that key replaces it.
+
+        Both are in the displayed space (what :meth:`touch_surfaces` returns, exaggeration applied), as a
+        stylus touches what the student sees; the dent is made in the model and shown exaggerated with the
+        rest of the motion. A dent deeper than ``MAX_DENT_M`` is cut to it."""
+        if organ_id not in DENTABLE_IDS:
+            self._check_id(organ_id)
+            raise ValueError(f"press: {organ_id!r} does not dent; dentable organs: {', '.join(DENTABLE_IDS)}")
+        point = _vector3("point", point)
+        displacement = _vector3("displacement", displacement)
+        if isinstance(radius_m, bool) or not isinstance(radius_m, (int, float)) or not 0.0 < radius_m <= 0.05:
+            raise ValueError(f"press: radius_m must be a number in (0, 0.05], got {radius_m!r}")
+        depth = float(np.linalg.norm(displacement))
+        with self._lock:
+            e = self._exaggeration
+            displacement = displacement / e
+            if depth / e > MAX_DENT_M:
+                displacement *= MAX_DENT_M / (depth / e)
+            base = self._undented(organ_id)
+            rest = self.organs[organ_id].vertices
+            nearest = int(np.argmin(np.linalg.norm(rest + e * (base - rest) - point, axis=1)))
+            # Back from the displayed space to the model's: remove the exaggerated part of the motion there.
+            point = point - (e - 1.0) * (base[nearest] - rest[nearest])
+            self._presses[str(key)] = Press(str(key), organ_id, point, displacement, float(radius_m))
+
+    def lift(self, key: str = "stylus") -> None:
+        """End the press made with ``key`` (nothing if there is none); relaxation then removes the dent."""
+        with self._lock:
+            self._presses.pop(str(key), None)
+
+    @property
+    def pressing(self) -> tuple[str, ...]:
+        """Keys of the presses in force."""
+        with self._lock:
+            return tuple(self._presses)
+
+    def touch_surfaces(self, organ_ids=None) -> dict[str, np.ndarray]:
+        """Displayed vertices of organs as a stylus should feel them: the soft organs without any dent (a
+        surface that fled the pressing tip would take the force away with it), the others as shown."""
+        with self._lock:
+            ids = self.organs if organ_ids is None else [self._check_id(i) for i in organ_ids]
+            e = self._exaggeration
+            surfaces = {}
+            for organ_id in ids:
+                rest = self.organs[organ_id].vertices
+                now = self._undented(organ_id) if organ_id in DENTABLE_IDS else self._current(organ_id)
+                surfaces[organ_id] = rest + e * (now - rest) if e != 1.0 else now.copy()
+            return surfaces
+
+    def _undented(self, organ_id: str) -> np.ndarray:
+        if organ_id == "diaphragm":
+            return self.diaphragm.base
+        return self.lungs.base[self.lungs.mesh.slice(organ_id)]
+
+    # ---------------------------------------------------------------------------------------------
     # The frame
 
     def _rib_fraction(self, volume_above_frc_ml: float) -> float:
@@ -156,13 +224,14 @@ class Thorax:
         deformable = self.cartilages.positions()
         deformable.update(self.sheets.positions(poses, deformable))
         tendon = self.diaphragm.tendon_pose(descent_left_m, descent_right_m)
-        self.diaphragm.step(tendon, poses, deformable)
+        presses = list(self._presses.values())
+        self.diaphragm.step(tendon, poses, deformable, [p for p in presses if p.organ_id == "diaphragm"])
         deformable["diaphragm"] = self.diaphragm.positions()
         anchor = tendon.apply(self._heart_anchor)
         poses["heart"] = RigidPose(np.eye(3), anchor - self._heart_anchor)
         wall = self._wall.stack({i: (poses[i].apply(self.organs[i].vertices) if i in poses else deformable[i])
                                  for i in self._wall.ids})
-        self.lungs.step(wall, deformable["diaphragm"])
+        self.lungs.step(wall, deformable["diaphragm"], [p for p in presses if p.organ_id != "diaphragm"])
         deformable.update(self.lungs.positions())
         self._poses = poses
         self._deformable = deformable
@@ -179,7 +248,10 @@ class Thorax:
                              float(np.clip(right / self._tendon_area_ml_per_m["right"], -cap, cap)))
             self._refresh_positions()
             error = volume_above_frc_ml - self._measured_above_frc_ml()
-            self._feedback_ml += (1.0 if settle else VOLUME_FEEDBACK_GAIN) * error
+            # A stylus dent takes volume from a lung; the diaphragm must not descend to win it back (the
+            # other lung and the whole cage would move for a press), so the correction waits while pressed.
+            if not self._presses:
+                self._feedback_ml += (1.0 if settle else VOLUME_FEEDBACK_GAIN) * error
             # No wind-up while the domes sit at their limit: the shortfall cannot be made up.
             limit = MAX_DOME_DESCENT_M * sum(self._tendon_area_ml_per_m.values())
             self._feedback_ml = float(np.clip(self._feedback_ml, -limit, limit))
@@ -339,6 +411,13 @@ class Thorax:
             hint = f"; did you mean {close[0]!r}?" if close else ""
             raise ValueError(f"unknown organ id {organ_id!r}{hint}")
         return organ_id
+
+
+def _vector3(name: str, value) -> np.ndarray:
+    array = np.asarray(value, dtype=float)
+    if array.shape != (3,) or not np.isfinite(array).all():
+        raise ValueError(f"press: {name} must be 3 finite numbers (m), got {value!r}")
+    return array
 
 
 def _fixed_point(pose: RigidPose) -> np.ndarray | None:
