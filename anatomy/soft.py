@@ -26,6 +26,7 @@ __all__ = [
     "CartilageCoupler",
     "Combined",
     "DiaphragmCoupler",
+    "HarmonicBlend",
     "LungCoupler",
     "Press",
     "SheetSkins",
@@ -288,7 +289,7 @@ class DiaphragmCoupler:
     on the lower ribs, cartilages and xiphoid, the crura on the spine, and muscle deforming between."""
 
     #: Share of the mean descent the tendon's front is spared (it hinges down at the back).
-    PITCH_SHARE = 0.7
+    PITCH_SHARE = 0.6
 
     def __init__(self, organ: Organ, organs: Mapping[str, Organ], material: Material) -> None:
         self.organ = organ
@@ -377,8 +378,8 @@ class LungCoupler:
     """Both lungs in one body. Their costal faces are bound to the inner chest wall, their bases to the
     diaphragm; the hila and the mediastinal faces away from the heart stay anchored. What lies between
     (the borders, the strips where one carrier's face meets another's, the face on the heart, the lowest
-    strip of the mediastinal face that slides down as the dome descends) is carried by a blend of its
-    neighbours' motion; ChainMail measures from that carrier, so a stylus dent stays within the lung's
+    strip of the mediastinal face that slides down as the dome descends) is carried by the harmonic
+    blend of the sponsors' motion (:class:`HarmonicBlend`); ChainMail measures from that carrier, so a stylus dent stays within the lung's
     limits and relaxes back to it."""
 
     #: The lowest strip of each mediastinal face (above the lung's diaphragmatic face) is left free.
@@ -387,8 +388,6 @@ class LungCoupler:
     RECESS_STRIP_M = 0.012
     #: Width of the free band between the part of the mediastinal face on the heart and the anchored rest.
     HEART_BAND_M = 0.04
-    #: Sponsors blended into each free vertex's carrier motion.
-    BLEND_NEIGHBOURS = 8
 
     def __init__(self, organs: Mapping[str, Organ], wall: CarrierSpace, wall_rest: np.ndarray,
                  floor: CarrierSpace, floor_rest: np.ndarray, heart: Organ, material: Material,
@@ -432,13 +431,11 @@ class LungCoupler:
         everything = np.concatenate([costal, diaphragmatic, fixed])
         self._order = np.argsort(everything, kind="stable")
         self.sponsors = everything[self._order]
-        # The free vertices' carrier: a blend of the nearest sponsors' motion (inverse-distance weights,
-        # within the same lung), so the breathing shape never depends on the path taken to it and the
-        # relaxation pulls any dent back toward it.
+        # The free vertices' carrier: the harmonic blend of the sponsors' motion, so the breathing shape never
+        # depends on the path taken to it and the relaxation pulls any dent back toward it.
         free = np.setdiff1d(np.arange(len(rest)), self.sponsors)
         self.free = free
-        self.blend_rows, self.blend_weights = _inverse_distance_blend(rest, free, self.sponsors, self.mesh,
-                                                                      self.BLEND_NEIGHBOURS)
+        self.blend = HarmonicBlend.solve(rest, self.mesh.faces, free, self.sponsors, self.mesh)
         self.base = rest
         self._deform = PressedDeform(self.body, self.mesh, material)
         self.last_result = None
@@ -454,7 +451,7 @@ class LungCoupler:
         motion = targets - rest[self.sponsors]
         base = rest.copy()
         base[self.sponsors] = targets
-        base[self.free] += np.einsum("fk,fkj->fj", self.blend_weights, motion[self.blend_rows])
+        base[self.free] += self.blend.motion(motion, len(self.free))
         base[self.strip] = self.strip_contact.place(base[self.strip], wall_positions)
         self.base = base
         self.last_result = self._deform(self.sponsors, targets, base, presses)
@@ -470,24 +467,62 @@ def _within(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, distanc
     return (face >= 0) & (distance <= distance_m)
 
 
-def _inverse_distance_blend(rest, free, sponsors, mesh: Combined, k: int):
-    """For each free vertex, its ``k`` nearest sponsors of the same organ (rows into ``sponsors``) and
-    normalised inverse-square-distance weights."""
-    rows = np.zeros((len(free), k), dtype=np.int64)
-    weights = np.zeros((len(free), k))
-    for organ_id in mesh.ids:
-        part = mesh.slice(organ_id)
-        here = (free >= part.start) & (free < part.stop)
-        mine = np.flatnonzero((sponsors >= part.start) & (sponsors < part.stop))
-        if not here.any():
-            continue
-        distance = np.linalg.norm(rest[free[here]][:, None, :] - rest[sponsors[mine]][None, :, :], axis=2)
-        nearest = np.argsort(distance, axis=1)[:, :k]
-        d = np.take_along_axis(distance, nearest, axis=1)
-        w = 1.0 / np.maximum(d, 1e-6) ** 2
-        rows[here] = mine[nearest]
-        weights[here] = w / w.sum(axis=1, keepdims=True)
-    return rows, weights
+@dataclass(frozen=True)
+class HarmonicBlend:
+    """Free vertices carried by the harmonic interpolation of their organ's sponsors' motion.
+
+    Each free vertex moves by the weighted mean of the motion of the sponsors bordering the free region,
+    with the weights of the graph Laplace equation (edge weights 1 / rest length): the smoothest field
+    that meets the sponsors, so a free region squeezed between carriers that part or close (the face on
+    the heart between the rising dome and the wall) shares the squeeze over its whole extent instead of
+    folding where the nearest sponsors change. Solved once at rest, per organ, as dense weights on the
+    bordering sponsors only (a few hundred), so a frame costs one small matrix product per lung."""
+
+    free_rows: tuple[np.ndarray, ...]
+    """Per organ: rows into the free set."""
+    sponsor_rows: tuple[np.ndarray, ...]
+    """Per organ: rows into the sponsor set of the sponsors bordering the free region."""
+    weights: tuple[np.ndarray, ...]
+    """Per organ: (free, bordering) weights; each row sums to 1."""
+
+    @staticmethod
+    def solve(rest: np.ndarray, faces: np.ndarray, free: np.ndarray, sponsors: np.ndarray,
+              mesh: Combined) -> HarmonicBlend:
+        edges = edges_of(faces)
+        conductance = 1.0 / np.maximum(np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1), 1e-9)
+        a = np.concatenate([edges[:, 0], edges[:, 1]])
+        b = np.concatenate([edges[:, 1], edges[:, 0]])
+        g = np.concatenate([conductance, conductance])
+        degree = np.bincount(a, weights=g, minlength=len(rest))
+        sponsor_row = np.full(len(rest), -1, dtype=np.int64)
+        sponsor_row[sponsors] = np.arange(len(sponsors))
+        free_rows, sponsor_rows, weights = [], [], []
+        for organ_id in mesh.ids:
+            part = mesh.slice(organ_id)
+            here = np.flatnonzero((free >= part.start) & (free < part.stop))
+            local = np.full(len(rest), -1, dtype=np.int64)
+            local[free[here]] = np.arange(len(here))
+            inner = (local[a] >= 0) & (local[b] >= 0)
+            laplacian = np.zeros((len(here), len(here)))
+            laplacian[np.arange(len(here)), np.arange(len(here))] = degree[free[here]]
+            np.add.at(laplacian, (local[a[inner]], local[b[inner]]), -g[inner])
+            border = (local[a] >= 0) & (sponsor_row[b] >= 0)
+            bordering = np.unique(b[border])
+            column = np.full(len(rest), -1, dtype=np.int64)
+            column[bordering] = np.arange(len(bordering))
+            coupling = np.zeros((len(here), len(bordering)))
+            np.add.at(coupling, (local[a[border]], column[b[border]]), g[border])
+            free_rows.append(here)
+            sponsor_rows.append(sponsor_row[bordering])
+            weights.append(np.linalg.solve(laplacian, coupling))
+        return HarmonicBlend(tuple(free_rows), tuple(sponsor_rows), tuple(weights))
+
+    def motion(self, sponsor_motion: np.ndarray, n_free: int) -> np.ndarray:
+        """(n_free, 3) motion of the free vertices given the sponsors' motion (k, 3)."""
+        out = np.zeros((n_free, 3))
+        for rows, bordering, weights in zip(self.free_rows, self.sponsor_rows, self.weights):
+            out[rows] = weights @ sponsor_motion[bordering]
+        return out
 
 
 def _rotation_x(angle: float) -> np.ndarray:

@@ -118,17 +118,59 @@ def _vertex_normals(vertices, faces):
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
-@pytest.mark.parametrize("fraction", [0.0, 0.05])
+def inverted_faces(rest: np.ndarray, now: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Faces turned over relative to the surface around them: a fold, not a bend.
+
+    A triangle's rest normal is carried by the best rotation (Kabsch) of the edges around its corners;
+    the triangle is inverted when its current normal points against that. A bending surface (the dome
+    whose front slope turns to face backward as the tendon sinks below the xiphoid) turns its normals
+    with its neighbourhood and passes; a fold turns one strip of triangles against the surface beside it.
+    """
+    faces = np.asarray(faces)
+    edges = np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    edges = np.unique(np.sort(edges, axis=1), axis=0)
+    both = np.vstack([edges, edges[:, ::-1]])
+    d_rest = rest[both[:, 1]] - rest[both[:, 0]]
+    d_now = now[both[:, 1]] - now[both[:, 0]]
+    per_vertex = np.zeros((len(rest), 3, 3))
+    np.add.at(per_vertex, both[:, 0], np.einsum("ei,ej->eij", d_rest, d_now))
+    covariance = per_vertex[faces].sum(axis=1)
+    u, _, vt = np.linalg.svd(covariance)
+    reflection = np.sign(np.linalg.det(np.einsum("fij,fjk->fik", u, vt)))
+    u[:, :, 2] *= reflection[:, None]
+    rotation = np.einsum("fij,fjk->fik", u, vt).transpose(0, 2, 1)
+    rest_normal = np.cross(rest[faces[:, 1]] - rest[faces[:, 0]], rest[faces[:, 2]] - rest[faces[:, 0]])
+    now_normal = np.cross(now[faces[:, 1]] - now[faces[:, 0]], now[faces[:, 2]] - now[faces[:, 0]])
+    carried = np.einsum("fij,fj->fi", rotation, rest_normal)
+    return np.flatnonzero(np.einsum("fi,fi->f", carried, now_normal) <= 0)
+
+
+def test_the_fold_detector_sees_a_fold_and_passes_a_bend():
+    # A strip of squares along x, bent through 150 degrees about the y axis: no fold.
+    xs = np.linspace(0.0, 1.0, 11)
+    grid = np.array([(x, y, 0.0) for x in xs for y in (0.0, 0.1)])
+    faces = np.array([f for i in range(10) for f in ((2 * i, 2 * i + 2, 2 * i + 1), (2 * i + 1, 2 * i + 2, 2 * i + 3))])
+    angle = np.radians(150.0) * xs / xs[-1]
+    bent = np.array([(np.sin(a) / np.radians(150.0), y, (1 - np.cos(a)) / np.radians(150.0))
+                     for a in angle for y in (0.0, 0.1)])
+    assert len(inverted_faces(grid, bent, faces)) == 0
+    # Push one column of vertices past its neighbour: the two triangles between them fold over.
+    folded = grid.copy()
+    folded[10:12, 0] = 0.35
+    assert set(inverted_faces(grid, folded, faces).tolist()) == {8, 9}
+
+
+# Quiet breathing spans about f = 0 to 0.14 and a normal expiration reaches below FRC. From f = 0.15 on
+# a few faces fold at the lungs' costophrenic recess, and deep breaths fold the diaphragm (issue 3).
+@pytest.mark.parametrize("fraction", [-0.1, 0.0, 0.05, 0.1])
 def test_soft_organs_stay_closed_and_uninverted(thorax, fraction):
     thorax.set_inspiration(fraction)
     for organ_id in thorax.deformable_ids:
         organ = thorax.organs[organ_id]
         now = thorax.positions(organ_id)
         assert np.isfinite(now).all(), organ_id
-        rest_n = np.cross(*(organ.vertices[organ.faces][:, k] - organ.vertices[organ.faces][:, 0] for k in (1, 2)))
-        now_n = np.cross(*(now[organ.faces][:, k] - now[organ.faces][:, 0] for k in (1, 2)))
-        flipped = np.einsum("ij,ij->i", rest_n, now_n) <= 0
-        assert not flipped.any(), f"{organ_id}: {int(flipped.sum())} triangles inverted at f={fraction}"
+        flipped = inverted_faces(organ.vertices, now, organ.faces)
+        assert not len(flipped), f"{organ_id}: {len(flipped)} triangles inverted at f={fraction}"
         if organ.closed:
             assert signed_volume(now, organ.faces) > 0
     thorax.set_pattern("quiet")

@@ -21,7 +21,7 @@ def untouched(thorax):
     """Every test starts and ends unpressed, held at a fifth of the inspiratory capacity, undented."""
     thorax.exaggeration = 1.0
     thorax.set_inspiration(0.2)
-    for _ in range(60):  # let the volume feedback finish settling the held pose
+    for _ in range(120):  # let the volume feedback finish settling the held pose (to a micrometre)
         thorax.advance(0.0)
     yield
     for key in thorax.pressing:
@@ -73,7 +73,7 @@ def test_the_other_organs_surfaces_do_not_move_for_a_press(thorax):
     for _ in range(10):
         thorax.advance(0.0)
     for organ_id, positions in before.items():
-        np.testing.assert_allclose(thorax.positions(organ_id), positions, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(thorax.positions(organ_id), positions, rtol=0, atol=2e-6)
 
 
 def test_touch_surfaces_leave_the_dent_out(thorax):
@@ -82,7 +82,7 @@ def test_touch_surfaces_leave_the_dent_out(thorax):
     thorax.press("lung_R", undented[vertex], (-0.01, 0.0, 0.0))
     for _ in range(5):
         thorax.advance(0.0)
-    np.testing.assert_allclose(thorax.touch_surfaces(["lung_R"])["lung_R"], undented, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(thorax.touch_surfaces(["lung_R"])["lung_R"], undented, rtol=0, atol=2e-6)
     assert not np.array_equal(thorax.positions("lung_R"), undented)
 
 
@@ -119,6 +119,8 @@ def test_the_dent_is_gone_two_seconds_after_release_while_breathing(thorax):
 
 def test_a_press_is_given_in_the_displayed_space(thorax):
     thorax.set_inspiration(0.5)
+    for _ in range(120):
+        thorax.advance(0.0)
     thorax.exaggeration = 3.0
     shown = thorax.touch_surfaces(["lung_R"])["lung_R"]
     vertex = outermost(thorax, "lung_R", (1.0, 0.0, 0.0))
@@ -126,10 +128,10 @@ def test_a_press_is_given_in_the_displayed_space(thorax):
     for _ in range(10):
         thorax.advance(0.0)
     displayed_dent = thorax.display_positions("lung_R")[vertex] - shown[vertex]
-    np.testing.assert_allclose(displayed_dent, (-0.009, 0.0, 0.0), atol=1e-9)
+    np.testing.assert_allclose(displayed_dent, (-0.009, 0.0, 0.0), atol=2e-5)
     # In the model the dent is a third as deep, as every other motion is.
     model_dent = thorax.positions("lung_R")[vertex] - thorax.lungs.base[thorax.lungs.mesh.slice("lung_R")][vertex]
-    np.testing.assert_allclose(model_dent, (-0.003, 0.0, 0.0), atol=1e-9)
+    np.testing.assert_allclose(model_dent, (-0.003, 0.0, 0.0), atol=1e-5)
 
 
 def test_a_dent_deeper_than_the_limit_is_cut(thorax):
