@@ -156,12 +156,20 @@ def _resolve(manifest: Path, name, where: str, label: str) -> Path:
     if candidate.is_absolute() or ".." in candidate.parts:
         raise ManifestError(f"{where}: [{label}] file {name!r} must be a path inside the manifest's folder "
                             f"(no absolute paths or '..')")
-    resolved = (folder / candidate).resolve()
-    if folder not in resolved.parents:
+    try:
+        # A NUL byte, an over-long name or a symlink loop fails inside the OS calls; the user must
+        # still learn which file of which organ it was.
+        resolved = (folder / candidate).resolve()
+        inside = folder in resolved.parents
+        exists = inside and resolved.is_file()
+    except (OSError, ValueError, RuntimeError) as error:
+        reason = getattr(error, "strerror", None) or error
+        raise ManifestError(f"{where}: [{label}] file {name!r} is not a usable path: {reason}") from None
+    if not inside:
         raise ManifestError(f"{where}: [{label}] file {name!r} resolves outside the manifest's folder")
     if resolved.suffix.lower() not in _FORMATS:
         raise ManifestError(f"{where}: [{label}] file {name!r} has an unsupported format; expected one of {_FORMATS}")
-    if not resolved.is_file():
+    if not exists:
         raise ManifestError(f"{where}: [{label}] mesh file not found: {resolved}")
     return resolved
 

@@ -39,7 +39,7 @@ from .sim_loop import SimLoop
 from .streaming import Scheduler
 from .text import describe_scene, escape_markdown, format_readouts
 from .view_state import ViewState
-from .viser_tuning import install_encoding_cache, raise_window_limit
+from .viser_tuning import drop_connections, install_encoding_cache, raise_window_limit
 
 __all__ = ["RibcageApp", "create_app"]
 
@@ -185,6 +185,7 @@ class RibcageApp:
         self.scheduler.stop()
         self.sim.stop()
         if self.server is not None:
+            drop_connections(self.server)
             with _quiet(not self.verbose):
                 self.server.stop()
 
@@ -230,8 +231,11 @@ class RibcageApp:
 
     def _connect(self, client) -> None:
         state = self.server._websock_server._client_state_from_id.get(client.client_id)
-        if state is not None:
-            raise_window_limit(state.message_buffer)
+        if state is None or state.message_buffer.done:
+            # viser runs connect and disconnect callbacks on its thread pool, so a browser that left
+            # at once may have had its disconnect handled first: a session made now would never go.
+            return
+        raise_window_limit(state.message_buffer)
         presenter = self.policy.presents_on_connect()
         session = ClientSession(
             client, presenter=presenter, detail="full" if presenter else "shared", follow=not presenter

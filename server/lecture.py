@@ -91,6 +91,7 @@ class KeyGate:
             until = self._locked_until.get(address, 0.0)
             if now < until:
                 return False, f"Too many wrong keys from this computer; try again in {until - now:.0f} s."
+            self._locked_until.pop(address, None)
             if hmac.compare_digest(candidate.strip().lower().encode(), self._key.lower()):
                 self._failures.pop(address, None)
                 return True, "Key accepted: you are presenting."
@@ -100,9 +101,23 @@ class KeyGate:
                 failures.popleft()
             if len(failures) >= MAX_FAILURES:
                 self._locked_until[address] = now + LOCKOUT_S
-                failures.clear()
+                del self._failures[address]
                 return False, f"Wrong key. Too many attempts: locked for {LOCKOUT_S:.0f} s."
+            self._prune(now)
             return False, "Wrong key."
+
+    def _prune(self, now: float) -> None:
+        # Addresses that stopped trying must not stay in memory for the life of the server.
+        stale = [a for a, times in self._failures.items() if not times or times[-1] < now - FAILURE_WINDOW_S]
+        for address in stale:
+            del self._failures[address]
+        for address in [a for a, until in self._locked_until.items() if until <= now]:
+            del self._locked_until[address]
+
+    def tracked_addresses(self) -> int:
+        """How many addresses the gate keeps state for (for the tests' leak checks)."""
+        with self._lock:
+            return len(self._failures.keys() | self._locked_until.keys())
 
 
 class PresenterPolicy:
@@ -156,6 +171,13 @@ class InboundGuard:
             connection._handle_incoming_message = self._wrap(connection._handle_incoming_message)
 
         websock.on_client_connect(wrap_connection)
+        # Per-client counts must not outlive the client: a classroom reconnects all day.
+        websock.on_client_disconnect(lambda connection: self.forget(connection.client_id))
+
+    def forget(self, client_id: int) -> None:
+        """Drop what is kept about ``client_id`` (its refusal count); the totals stay."""
+        with self._lock:
+            self.refused_by_client.pop(client_id, None)
 
     def _wrap(self, dispatch):
         async def guarded(client_id, message) -> None:

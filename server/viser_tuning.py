@@ -11,16 +11,22 @@
    their props objects and mutates them on later updates.
 2. **One frame per tick.** viser splits a window at 128 messages even inside ``atomic()``; a tick
    of the shared stream can exceed that and would reach the browser as two half-frames.
+3. **Drop connections before stopping.** viser's ``stop`` closes each websocket with a close
+   handshake, which a browser that has stopped reading never answers: the server thread then
+   outlives ``stop`` by websockets' close timeout and its late disconnect callbacks hit a thread
+   pool that is already shut down. :func:`drop_connections` aborts them first.
 
-Both depend on viser internals, which is why viser is pinned (``pyproject.toml``);
+All three depend on viser internals, which is why viser is pinned (``pyproject.toml``);
 ``tests/test_server_wire.py`` checks the encoded bytes are the same with and without (1).
 """
 
 from __future__ import annotations
 
+import time
+
 from viser.infra import _messages as infra_messages
 
-__all__ = ["MAX_WINDOW_MESSAGES", "install_encoding_cache", "raise_window_limit"]
+__all__ = ["MAX_WINDOW_MESSAGES", "drop_connections", "install_encoding_cache", "raise_window_limit"]
 
 MAX_WINDOW_MESSAGES = 2048
 _CACHED_TYPES = frozenset(
@@ -64,3 +70,24 @@ def install_encoding_cache() -> None:
 def raise_window_limit(buffer) -> None:
     """Let one window (one websocket frame) hold up to ``MAX_WINDOW_MESSAGES`` messages."""
     buffer.max_window_size = MAX_WINDOW_MESSAGES
+
+
+def drop_connections(server, timeout_s: float = 5.0) -> bool:
+    """Abort every browser's connection and wait until viser has released them (True if it has)."""
+    websock = server._websock_server
+    loop = websock._background_event_loop
+    if loop is None or loop.is_closed():
+        return True
+
+    def abort_all() -> None:
+        for connection in tuple(websock._live_connections.values()):
+            connection.transport.abort()
+
+    try:
+        loop.call_soon_threadsafe(abort_all)
+    except RuntimeError:  # the loop has just closed
+        return True
+    deadline = time.monotonic() + timeout_s
+    while websock._live_connections and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return not websock._live_connections

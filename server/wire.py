@@ -148,12 +148,14 @@ class WireClient:
     """One raw protocol connection, run on its own thread with its own event loop.
 
     Args:
-        url: ``ws://host:port``.
+        url: ``ws://host:port`` (or ``wss://`` through a TLS proxy).
         mirror: decode binary buffers and keep scene/GUI state (tests). ``False`` only counts
             (the benchmark's many clients).
         read_delay_s: sleep this long after every frame, to play a slow client.
         stalled: never read after the replay; the server's socket buffers fill up and its sends
             to this client block, which must not slow anyone else.
+        ssl_context: for a ``wss://`` URL, the TLS context to verify the server with (a reverse
+            proxy's self-signed certificate in the deployment test); the system's by default.
     """
 
     def __init__(
@@ -165,8 +167,10 @@ class WireClient:
         stalled: bool = False,
         camera_position=(0.0, 1.2, 0.0),
         camera_look_at=(0.0, 0.0, -0.12),
+        ssl_context=None,
     ) -> None:
         self.url = url
+        self.ssl_context = ssl_context
         self.mirror = mirror
         self.read_delay_s = read_delay_s
         self.stalled = stalled
@@ -201,7 +205,7 @@ class WireClient:
                 self.close()
                 raise ConnectionError(
                     f"no end-of-replay from {self.url} within {timeout_s} s "
-                    f"(connection error: {self.error!r})"
+                    f"(connection error: {repr(self.error)[:500]})"
                 )
         return self
 
@@ -252,8 +256,9 @@ class WireClient:
             loop.close()
 
     async def _main(self) -> None:
+        tls = {"ssl": self.ssl_context} if self.ssl_context is not None else {}
         async with websockets.connect(
-            self.url, subprotocols=[SUBPROTOCOL], max_size=None, compression=None, open_timeout=20
+            self.url, subprotocols=[SUBPROTOCOL], max_size=None, compression=None, open_timeout=20, **tls
         ) as socket:
             self._socket = socket
             await socket.send(self._camera_message(*self._camera))

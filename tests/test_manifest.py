@@ -3,14 +3,17 @@ errors a user can make, each of which must name the manifest file and the offend
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from anatomy.geometry import build_geometry
-from anatomy.manifest import AXIS_PRESETS, ManifestError, load_geometry
+from anatomy.manifest import AXIS_PRESETS, ManifestError, _resolve, load_geometry
 
 FIXTURES = Path(__file__).parent / "data" / "manifests" / "basic"
 LPS_OFFSET = np.array([0.0, 0.0, -1.36])
@@ -240,3 +243,81 @@ def test_deformable_organs_must_be_watertight(tmp_path):
 
 def test_error_is_a_value_error():
     assert issubclass(ManifestError, ValueError)
+
+
+@pytest.mark.parametrize("name", ["../../etc/passwd", "../../etc/passwd.obj", "sub/../../../etc/passwd.obj"])
+def test_a_path_to_system_files_is_refused_naming_the_manifest_and_field(tmp_path, name):
+    message = expect_error(write_manifest(tmp_path, f'[organs.heart]\nfile = "{name}"\n'), str(tmp_path),
+                           "[organs.heart]", f"file {name!r}", "inside the manifest")
+    assert "mesh file not found" not in message  # refused for where it points, before looking
+
+
+def test_an_absolute_path_outside_the_folder_is_refused(tmp_path):
+    folder = tmp_path / "pack"
+    folder.mkdir()
+    outside = icosphere_file(tmp_path, "outside.obj")
+    expect_error(write_manifest(folder, f'[organs.heart]\nfile = "{outside}"\n'), "[organs.heart]", "absolute")
+
+
+@pytest.mark.parametrize("link_target", ["file", "folder"])
+def test_a_symlink_inside_the_folder_may_not_lead_out_of_it(tmp_path, link_target):
+    folder = tmp_path / "pack"
+    folder.mkdir()
+    outside = icosphere_file(tmp_path, "outside.obj")
+    if link_target == "file":
+        (folder / "heart.obj").symlink_to(outside)
+        name = "heart.obj"
+    else:
+        (folder / "meshes").symlink_to(tmp_path, target_is_directory=True)
+        name = "meshes/outside.obj"
+    expect_error(write_manifest(folder, f'[organs.heart]\nfile = "{name}"\n'), "[organs.heart]",
+                 "resolves outside the manifest's folder")
+
+
+def test_a_symlink_that_stays_inside_the_folder_is_followed(tmp_path):
+    icosphere_file(tmp_path, "real.obj")
+    (tmp_path / "heart.obj").symlink_to(tmp_path / "real.obj")
+    organs = load_geometry(write_manifest(tmp_path, '[organs.heart]\nfile = "heart.obj"\n'))
+    assert organs["heart"].n_vertices == 162
+
+
+@pytest.mark.parametrize(("name", "fragment"), [
+    ("heart\\u0000.obj", "not a usable path"),            # TOML escapes a NUL byte into the string
+    ("x" * 300 + ".obj", "not a usable path"),            # longer than a file name may be
+    ("loop.obj", "not a usable path"),                    # a symlink to itself
+])
+def test_paths_the_operating_system_rejects_are_manifest_errors(tmp_path, name, fragment):
+    (tmp_path / "loop.obj").symlink_to(tmp_path / "loop.obj")
+    expect_error(write_manifest(tmp_path, f'[organs.heart]\nfile = "{name}"\n'), "[organs.heart]", fragment)
+
+
+# Path pieces a hostile or careless manifest might combine.
+_PIECES = st.sampled_from(["..", ".", "", "heart.obj", "sub", "out", "link", "loop.obj", "~", "C:", "a\\..",
+                           "heart.OBJ", "x.stl", "\x00", "%2e%2e", "é", " ", "x" * 120])
+
+
+@settings(max_examples=200, deadline=None, derandomize=os.environ.get("CI") == "true",
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(pieces=st.lists(_PIECES, min_size=1, max_size=6), absolute=st.booleans())
+def test_any_file_name_resolves_inside_the_folder_or_is_a_manifest_error(tmp_path, pieces, absolute):
+    folder = tmp_path / "pack"
+    if not folder.exists():
+        (folder / "sub").mkdir(parents=True)
+        (tmp_path / "out").mkdir()
+        (folder / "heart.obj").write_text("v 0 0 0\n")
+        (folder / "sub" / "heart.obj").write_text("v 0 0 0\n")
+        (tmp_path / "out" / "heart.obj").write_text("v 0 0 0\n")
+        (folder / "link").symlink_to(tmp_path / "out", target_is_directory=True)
+        (folder / "out").symlink_to(tmp_path / "out", target_is_directory=True)
+        (folder / "loop.obj").symlink_to(folder / "loop.obj")
+    name = ("/" if absolute else "") + "/".join(pieces)
+    manifest = folder / "manifest.toml"
+    try:
+        resolved = _resolve(manifest, name, str(manifest), "organs.heart")
+    except ManifestError as error:
+        assert str(error).startswith(f"{manifest}: [organs.heart] "), str(error)
+        return
+    # Accepted: an existing mesh file really inside the folder, symlinks followed.
+    real_folder = folder.resolve()
+    assert real_folder in resolved.parents and resolved.is_file(), (name, resolved)
+    assert (tmp_path / "out").resolve() not in resolved.parents
