@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: serve test bench bench-stream clean
+.PHONY: serve test bench bench-stream bench-haptics clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "Ribcage needs Python >= 3.11; set PYTHON=python3.11")'
@@ -25,6 +25,10 @@ bench: $(STAMP)
 # The viewer's stream benchmark alone, e.g. make bench-stream ARGS="--clients 30 --seconds 10".
 bench-stream: $(STAMP)
 	$(BIN)/ribcage bench stream $(ARGS)
+
+# The haptic force loop alone (thread and process variants), e.g. make bench-haptics ARGS="--seconds 20".
+bench-haptics: $(STAMP)
+	$(BIN)/ribcage bench haptics $(ARGS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info

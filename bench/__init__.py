@@ -29,8 +29,9 @@ def write_json(path: str | None, payload: dict) -> None:
 def run_benchmark(
     name: str, json_path: str | None = None, quick: bool = False, options: dict | None = None
 ) -> int:
-    """Run benchmark ``name`` (or "all"); ``options`` are benchmark-specific (stream: clients, seconds)."""
-    if name not in ("chainmail", "thorax", "stream", "all"):
+    """Run benchmark ``name`` (or "all"); ``options`` are benchmark-specific (stream: clients, seconds;
+    haptics: seconds)."""
+    if name not in ("chainmail", "thorax", "stream", "haptics", "all"):
         raise ValueError(f"unknown benchmark {name!r}")
     import importlib
 
@@ -45,8 +46,11 @@ def run_benchmark(
     def stream():
         return importlib.import_module("bench.stream_bench").main(quick=quick, **options)
 
+    def haptics():
+        return importlib.import_module("bench.haptics_bench").main(quick=quick, seconds=options.get("seconds"))
+
     # Imported only when run, so one benchmark's dependencies cannot break the other.
-    runners = {"chainmail": chainmail, "thorax": thorax, "stream": stream}
+    runners = {"chainmail": chainmail, "thorax": thorax, "stream": stream, "haptics": haptics}
     names = list(runners) if name == "all" else [name]
     results = {}
     for each in names:
