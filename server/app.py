@@ -37,6 +37,7 @@ from .scene import DETAIL_LEVELS, SceneModel, SceneTier
 from .session import ClientSession
 from .sim_loop import SimLoop
 from .streaming import Scheduler
+from .stylus import StylusService
 from .text import describe_scene, escape_markdown, format_readouts
 from .view_state import ViewState
 from .viser_tuning import drop_connections, install_encoding_cache, raise_window_limit
@@ -71,6 +72,10 @@ class RibcageApp:
         rates: override any of ``DEFAULT_RATES`` (Hz).
         follower_detail: level of detail of the broadcast stream (``"bounded"``, ``"coarse"``
             or ``"full"``; the benchmark compares them).
+        stylus: give every browser the simulated haptic stylus (``server.stylus``), with its 1 kHz
+            force loop; ``haptics_mode`` picks the loop's host (``"thread"`` or ``"process"``).
+        lessons: run lessons (``server.lesson_runtime.LessonSetup``): a picker, a lesson to start
+            with, lecture or self-paced mode. None: the free viewer only.
     """
 
     def __init__(
@@ -86,6 +91,9 @@ class RibcageApp:
         rates: dict | None = None,
         follower_detail: str = "bounded",
         verbose: bool = False,
+        stylus: bool = True,
+        haptics_mode: str | None = None,
+        lessons=None,
     ) -> None:
         if follower_detail not in DETAIL_LEVELS:
             raise ValueError(f"follower_detail={follower_detail!r} is not one of {DETAIL_LEVELS}")
@@ -124,6 +132,10 @@ class RibcageApp:
         self.guard: InboundGuard | None = None
         self._chart_cache: dict = {}
         self._started = False
+        self.stylus = None
+        self._stylus_options = {"mode": haptics_mode} if stylus else None
+        # The lesson runtime (server/lecture_lessons.py or server/self_paced.py); hooks below.
+        self.lessons = lessons.runtime(self) if lessons is not None else None
 
     # --- lifecycle ---------------------------------------------------------------------------
 
@@ -169,6 +181,9 @@ class RibcageApp:
         with server.atomic():
             self.broadcast.build(self.view_state, self.sim.bus.latest())
         server.flush()
+        if self._stylus_options is not None:
+            self.stylus = StylusService(self, **self._stylus_options).start()
+            self.stylus.tier_built(self.broadcast)
         server.on_client_connect(lambda client: self.scheduler.post(lambda: self._connect(client)))
         server.on_client_disconnect(lambda client: self.scheduler.post(lambda: self._disconnect(client)))
         scheduler = self.scheduler
@@ -177,12 +192,18 @@ class RibcageApp:
         scheduler.every("camera", CAMERA_RATE_HZ, self._update_cameras)
         scheduler.every("labels", LABEL_RATE_HZ, self._update_labels)
         scheduler.every("text", TEXT_RATE_HZ, self._update_text)
+        if self.lessons is not None:
+            self.lessons.start()
         scheduler.start()
         log.info("serving %s (%s)", self.url, self.policy.mode)
         return self
 
     def stop(self) -> None:
         self.scheduler.stop()
+        if self.lessons is not None:
+            self.lessons.stop()
+        if self.stylus is not None:
+            self.stylus.stop()
         self.sim.stop()
         if self.server is not None:
             drop_connections(self.server)
@@ -237,6 +258,8 @@ class RibcageApp:
             return
         raise_window_limit(state.message_buffer)
         presenter = self.policy.presents_on_connect()
+        if self.lessons is not None and not self.lessons.presenters_allowed:
+            presenter = False  # self-paced: every browser runs its own lesson, nobody leads
         session = ClientSession(
             client, presenter=presenter, detail="full" if presenter else "shared", follow=not presenter
         )
@@ -263,6 +286,10 @@ class RibcageApp:
         client = session.client
         with client.atomic():
             session.build_gui(self, lambda action, args: self.run_action(session, action, args))
+            if self.lessons is not None:
+                self.lessons.session_built(session)
+            if self.stylus is not None:
+                self.stylus.session_built(session)
             self._apply_lights(session)
             self._set_tier(session)
         client.flush()
@@ -275,6 +302,10 @@ class RibcageApp:
             return
         if session.stream_task is not None:
             self.scheduler.cancel(session.stream_task)
+        if self.lessons is not None:
+            self.lessons.session_closed(session)
+        if self.stylus is not None:
+            self.stylus.forget(session)
         if self.lead_id == session.id:
             self.lead_id = next((s.id for s in self.sessions.values() if s.presenter), None)
         log.info("browser %s disconnected", session.id)
@@ -285,6 +316,8 @@ class RibcageApp:
         if want_full and session.tier is None:
             tier = SceneTier(session.client.scene, self.model, "full", shadows=session.preset == "standard")
             tier.build(self.view_state, self.sim.bus.latest())
+            if self.stylus is not None:
+                self.stylus.tier_built(tier)
             session.tier = tier
             session.stream_task = self.scheduler.every(
                 f"full stream {session.id}", self.rates["presenter"], lambda: self._stream_session(session)
@@ -463,6 +496,8 @@ class RibcageApp:
 
     def set_view_state(self, state: ViewState) -> None:
         self.view_state = state
+        if self.stylus is not None:
+            self.stylus.view_changed(state)
 
     def pattern_changed(self) -> None:
         self._chart_cache = {}

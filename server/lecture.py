@@ -46,8 +46,16 @@ _KEY_GROUPS = 2
 _KEY_GROUP_LENGTH = 4
 
 # Messages a browser may send whoever it is: its own camera, answers to the server's requests.
+# Scene clicks and drags are accepted from every browser: they only move that browser's own stylus or
+# answer its own quiz, and whatever they would change for everyone (a stylus dent) re-checks the role.
 _ALWAYS_ALLOWED = frozenset(
-    {"ViewerCameraMessage", "GetRenderResponseMessage", "LocalStorageGetItemResponseMessage"}
+    {
+        "ViewerCameraMessage",
+        "GetRenderResponseMessage",
+        "LocalStorageGetItemResponseMessage",
+        "SceneNodeClickMessage",
+        "SceneNodeDragMessage",
+    }
 )
 # Messages allowed only when they address an element of the sender's own GUI.
 _OWN_GUI = frozenset({"GuiUpdateMessage", "CommandTriggerMessage"})

@@ -301,10 +301,16 @@ class SceneTier:
     """One copy of the thorax in one viser scene scope (``server.scene`` or ``client.scene``).
 
     Not thread-safe: one streamer thread owns a tier (viser's handles are not locked either).
+
+    ``clock`` paces the keyframe byte budget; an offline export passes its recording time, so what
+    it writes does not depend on how fast the exporting machine is.
     """
 
-    def __init__(self, api, model: SceneModel, detail: str, *, shadows: bool = True) -> None:
+    def __init__(
+        self, api, model: SceneModel, detail: str, *, shadows: bool = True, clock=time.monotonic
+    ) -> None:
         self.api = api
+        self._clock = clock
         self.model = model
         self.detail = detail
         self.shadows = shadows
@@ -317,7 +323,7 @@ class SceneTier:
         self._last_position = np.full((len(model.rigid_ids), 3), np.nan)
         self._skins: dict[str, _SkinState] = {}
         self._keyframe_tokens = float(KEYFRAME_BYTES_PER_S)
-        self._keyframe_clock = time.monotonic()
+        self._keyframe_clock = clock()
         self.keyframes = 0
         self.keyframe_bytes = 0
         self.fit_rms_max = 0.0
@@ -402,6 +408,14 @@ class SceneTier:
             path, vertices=np.asarray(vertices, dtype=np.float32), faces=lod.faces, **common
         )
 
+    def part_handles(self):
+        """(handle, organ id, face-region name or None) of every mesh node, for pointer bindings."""
+        for spec in self.model.specs.values():
+            for part in spec.parts:
+                handle = self._part_nodes.get(part.path)
+                if handle is not None:
+                    yield handle, spec.organ.id, part.region
+
     def remove(self) -> None:
         for handle in self._organ_nodes.values():
             try:
@@ -453,7 +467,7 @@ class SceneTier:
 
     def _push_skins(self, skinned: list) -> int:
         """Fit every skinned part, keyframe the worst ones the byte budget allows, send moved bones."""
-        now = time.monotonic()
+        now = self._clock()
         self._keyframe_tokens = min(
             float(KEYFRAME_BYTES_PER_S),
             self._keyframe_tokens + (now - self._keyframe_clock) * KEYFRAME_BYTES_PER_S,

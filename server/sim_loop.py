@@ -19,11 +19,12 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["COMMANDS", "MAX_LAG_PERIODS", "SETTLE_STEPS", "Frame", "FrameBus", "SimLoop", "SimStats"]
+__all__ = ["COMMANDS", "MAX_LAG_PERIODS", "SETTLE_STEPS", "TOUCH_SETTLE_STEPS", "Frame", "FrameBus", "SimLoop",
+           "SimStats"]
 
 log = logging.getLogger(__name__)
 
@@ -33,6 +34,9 @@ MAX_LAG_PERIODS = 5
 # model that relaxes toward the held volume (ChainMail) gets there; the time it adds is a hold.
 SETTLE_STEPS = 12
 SPEED_RANGE = (0.1, 4.0)
+# While paused, a press (or the relaxation after one) still needs frames: this many are run after the
+# last press or lift, at zero time step (2.5 s at 60 Hz covers the 2 s recovery).
+TOUCH_SETTLE_STEPS = 150
 # Rib angles feed only the 20 Hz readout plots; computing them every third step at 60 Hz keeps
 # 24 rib_rotation calls out of most steps.
 RIB_ANGLE_EVERY = 3
@@ -73,6 +77,9 @@ class Frame:
     pattern_name: str
     frc_ml: float = 0.0
     """The pattern's functional residual capacity (mL), the zero of "above FRC" readouts."""
+    undented: dict[str, np.ndarray] = field(default_factory=dict)
+    """Organ id -> (N, 3) float32 display positions without the stylus's dent, for the organs a stylus
+    is pressing now (a haptic proxy must render against these, or the surface would flee the tip)."""
 
 
 class FrameBus:
@@ -145,6 +152,8 @@ class SimLoop:
         self._step_stamps: deque[float] = deque(maxlen=int(self.rate_hz * _STATS_WINDOW_S * 2))
         self._last_error: str | None = None
         self._rib_angles = np.zeros((2, 12, 2))
+        self._pressed: dict[str, str] = {}
+        self._touch_steps = 0
         self._listeners: list[Callable[[Frame], None]] = []
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -234,6 +243,22 @@ class SimLoop:
             raise ValueError(f"unknown simulation command {name!r}; known: {', '.join(COMMANDS)}")
         self.apply(lambda thorax: _run_command(thorax, name, args, kwargs), settle=settle)
 
+    def press(self, key: str, organ_id: str, point, displacement) -> None:
+        """A stylus (``key``) pushes ``organ_id``'s surface at ``point`` by ``displacement`` (display space,
+        metres) until :meth:`lift`; see ``anatomy.Thorax.press``. ``ValueError`` propagates."""
+        with self.lock:
+            self.thorax.press(organ_id, point, displacement, key=key)
+            self._pressed[str(key)] = organ_id
+            self._touch_steps = TOUCH_SETTLE_STEPS
+            self._dirty = True
+
+    def lift(self, key: str) -> None:
+        with self.lock:
+            self.thorax.lift(key)
+            if self._pressed.pop(str(key), None) is not None:
+                self._touch_steps = TOUCH_SETTLE_STEPS
+                self._dirty = True
+
     def stats(self) -> SimStats:
         times = sorted(self._step_times)
         stamps = list(self._step_stamps)
@@ -290,6 +315,11 @@ class SimLoop:
                 self.thorax.advance(self.period_s)
                 self._settle -= 1
                 advanced = True
+            elif self._pressed or self._touch_steps > 0:
+                self.thorax.advance(0.0)  # a dent forms (or relaxes) without the breath moving on
+                if not self._pressed:
+                    self._touch_steps -= 1
+                advanced = True
             if advanced:
                 self._steps += 1
                 self._step_stamps.append(self._clock())
@@ -304,6 +334,12 @@ class SimLoop:
                     listener(frame)
                 except Exception:  # a broken listener must not stop the simulation
                     log.exception("frame listener failed")
+
+    def _undented(self) -> dict[str, np.ndarray]:
+        if not self._pressed:
+            return {}
+        surfaces = self.thorax.touch_surfaces(sorted(set(self._pressed.values())))
+        return {organ_id: np.asarray(v, dtype=np.float32) for organ_id, v in surfaces.items()}
 
     def _publish(self, fresh_angles: bool = True) -> Frame:
         thorax = self.thorax
@@ -347,6 +383,7 @@ class SimLoop:
             exaggeration=float(thorax.exaggeration),
             pattern_name=str(pattern.name),
             frc_ml=float(pattern.volumes.frc_ml),
+            undented=self._undented(),
         )
         self.bus.publish(frame)
         return frame

@@ -9,7 +9,8 @@ process only receives frames and sends commands, and each process gets a core.
 * Frames travel over a pipe, latest first: the child's sender thread always sends the newest
   frame and drops the ones it could not send in time, so a busy server process can only make the
   child skip frames, never wait.
-* Commands (``set_pattern``, ``set_inspiration``, ``set_exaggeration``, pause, speed) are
+* Commands (``set_pattern``, ``set_inspiration``, ``set_exaggeration``, pause, speed, a stylus's
+  press and lift) are
   synchronous calls over a second pipe; the child applies them between steps and answers with the
   new pattern, so :attr:`SimProcess.pattern` is always the thorax's.
 * The thorax is built in the child from a picklable factory (``anatomy.build_thorax``), with
@@ -130,6 +131,14 @@ def _child_main(factory, factory_kwargs: dict, rate_hz: float, frames, commands)
                     loop.set_paused(request[1])
                 elif kind == "speed":
                     loop.set_speed(request[1])
+                elif kind == "press":
+                    loop.press(*request[1:])
+                elif kind == "lift":
+                    loop.lift(request[1])
+                elif kind == "apply":
+                    # A function of the thorax run between steps (self-paced mode renders breath tables).
+                    commands.send(("ok", loop.apply(request[1]), _state(loop)))
+                    continue
                 else:
                     raise ValueError(f"unknown request {kind!r}")
                 commands.send(("ok", _state(loop)))
@@ -277,7 +286,7 @@ class SimProcess:
                 except Exception:  # a broken listener must not stop the frames
                     log.exception("frame listener failed")
 
-    def _call(self, *request) -> None:
+    def _call(self, *request) -> object:
         if self._ended is not None:
             raise RuntimeError(self._ended)
         with self._rpc:
@@ -290,6 +299,7 @@ class SimProcess:
         self._state = reply[-1]
         if reply[0] == "error":
             raise ValueError(reply[1])
+        return reply[1] if len(reply) == 3 else None
 
     # --- the simulation interface (same as SimLoop) -------------------------------------------
 
@@ -307,6 +317,19 @@ class SimProcess:
         if not low <= speed <= high:
             raise ValueError(f"speed={speed!r} is out of range; allowed {low:g} <= speed <= {high:g}")
         self._call("speed", speed)
+
+    def press(self, key: str, organ_id: str, point, displacement) -> None:
+        """See :meth:`SimLoop.press`; a plain round trip (a few ms: the child answers between steps)."""
+        self._call("press", str(key), str(organ_id), [float(v) for v in point], [float(v) for v in displacement])
+
+    def lift(self, key: str) -> None:
+        self._call("lift", str(key))
+
+    def apply(self, change: Callable) -> object:
+        """Run ``change(thorax)`` in the child between steps and return its result, as
+        :meth:`SimLoop.apply` does in this process; ``change`` and its result must pickle (a
+        module-level function, or a ``functools.partial`` of one)."""
+        return self._call("apply", change)
 
     def _fresh(self, key: str, frame_key: str):
         """The newer of the last frame's and the last command reply's view of ``key``."""

@@ -48,6 +48,8 @@ def test_a_forged_update_of_the_presenters_control_changes_nothing(lecture, capl
         follower.trigger(presenter.find_command("Pause / resume"))
         follower.send("ShareUrlRequest")
         follower.send("GuiFormDirtyMessage", uuid="anything")
+        # A scene click is let through (it answers the sender's own quiz or moves its own stylus) and,
+        # like everything else here, changes nothing shared.
         follower.send(
             "SceneNodeClickMessage",
             name="/thorax/heart",
@@ -58,7 +60,7 @@ def test_a_forged_update_of_the_presenters_control_changes_nothing(lecture, capl
             modifier=None,
             owner="",
         )
-        assert eventually(lambda: sum(app.guard.refused.values()) >= 7, 30.0)
+        assert eventually(lambda: sum(app.guard.refused.values()) >= 6, 30.0)
         settle(app)
     assert not app.sim.paused and app.sim.speed == 1.0
     assert app.view_state.group_visible("ribs")

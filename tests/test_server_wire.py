@@ -171,7 +171,7 @@ def test_readouts_stream_numbers_and_charts(app_factory, clients):
         lambda: any("Tidal volume" in e.props.get("_markdown", "") for e in client.gui.values())
     )
     charts = [e for e in client.gui.values() if e.kind == "GuiUplotMessage"]
-    assert len(charts) == 6
+    assert len(charts) == 7  # six readout charts and the stylus's force plot
     counts = client.stats.messages["GuiUpdateMessage"]
     time.sleep(1.0)
     assert client.stats.messages["GuiUpdateMessage"] - counts >= 10  # at least 10 Hz of updates

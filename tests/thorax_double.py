@@ -164,6 +164,7 @@ class ThoraxDouble:
         self.pattern = make_pattern("quiet", sex=sex)
         self._volume_ml = 0.0  # above FRC
         self._flow_ml_s = 0.0
+        self._presses: dict[str, tuple[str, np.ndarray, np.ndarray]] = {}
         self._update_state()
 
     # --- construction ------------------------------------------------------------------------
@@ -307,11 +308,41 @@ class ThoraxDouble:
 
     def positions(self, organ_id: str) -> np.ndarray:
         poses, _, deformed = self._evaluated(1.0)
-        return self._positions(organ_id, poses, deformed)
+        return self._dented(organ_id, self._positions(organ_id, poses, deformed), 1.0 / self._exaggeration)
 
     def display_positions(self, organ_id: str) -> np.ndarray:
         poses, _, deformed = self._evaluated(self._exaggeration)
-        return self._positions(organ_id, poses, deformed)
+        return self._dented(organ_id, self._positions(organ_id, poses, deformed), 1.0)
+
+    # A press dents the shown surface within DENT_RADIUS_M of its point, at once and fully (no ChainMail):
+    # enough for the viewer's tests of what is sent and felt.
+    DENT_RADIUS_M = 0.01
+    DENTABLE_IDS = ("lung_L", "lung_R", "diaphragm")
+
+    def press(self, organ_id: str, point, displacement, key: str = "stylus", radius_m: float = 0.004) -> None:
+        if organ_id not in self.DENTABLE_IDS:
+            raise ValueError(f"press: {organ_id!r} does not dent; dentable organs: {', '.join(self.DENTABLE_IDS)}")
+        self._presses[str(key)] = (organ_id, np.asarray(point, dtype=float), np.asarray(displacement, dtype=float))
+
+    def lift(self, key: str = "stylus") -> None:
+        self._presses.pop(str(key), None)
+
+    @property
+    def pressing(self) -> tuple[str, ...]:
+        return tuple(self._presses)
+
+    def touch_surfaces(self, organ_ids=None) -> dict[str, np.ndarray]:
+        poses, _, deformed = self._evaluated(self._exaggeration)
+        wanted = self.organs if organ_ids is None else organ_ids
+        return {organ_id: self._positions(organ_id, poses, deformed) for organ_id in wanted}
+
+    def _dented(self, organ_id: str, shown: np.ndarray, scale: float) -> np.ndarray:
+        for pressed, point, displacement in self._presses.values():
+            if pressed == organ_id:
+                near = np.linalg.norm(shown - point, axis=1) <= self.DENT_RADIUS_M
+                shown = shown.copy()
+                shown[near] += displacement * scale
+        return shown
 
     def rib_rotation(self, side: str, number: int) -> tuple[float, float]:
         rib = ids.rib_id(side, number)
