@@ -46,3 +46,23 @@ def test_a_failing_build_is_reported():
     simulation = SimProcess(build_thorax_double, {"sex": "unknown"})
     with pytest.raises(RuntimeError, match="sex"):
         simulation.prepare()
+
+
+def test_a_press_crosses_into_the_simulation_process_and_comes_back_undented():
+    simulation = SimProcess(build_thorax_double, {})
+    simulation.prepare()
+    try:
+        simulation.start()
+        simulation.set_paused(True)
+        assert eventually(lambda: simulation.bus.latest() is not None and simulation.bus.latest().paused)
+        point = simulation.bus.latest().deformed["lung_R"][0].astype(float)
+        simulation.press("stylus-1", "lung_R", point, (-0.004, 0.0, 0.0))
+        assert eventually(lambda: "lung_R" in simulation.bus.latest().undented)
+        frame = simulation.bus.latest()
+        assert abs(float(frame.deformed["lung_R"][0][0]) - (point[0] - 0.004)) < 1e-6
+        with pytest.raises(ValueError, match="does not dent"):
+            simulation.press("stylus-1", "heart", point, (0.0, 0.0, -0.001))
+        simulation.lift("stylus-1")
+        assert eventually(lambda: simulation.bus.latest().undented == {})
+    finally:
+        simulation.stop()
