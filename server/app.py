@@ -494,6 +494,18 @@ class RibcageApp:
 
     # --- shared state (UI thread) ------------------------------------------------------------
 
+    def scripted_touch(self, touch) -> None:
+        """A lesson step's stylus press (see ``StylusService.scripted_touch``); refused without a stylus."""
+        if self.stylus is None:
+            raise ValueError("this viewer runs without the stylus, so a lesson's touch cannot be shown")
+        self.scheduler.post(lambda: self._scripted_touch(touch))
+
+    def _scripted_touch(self, touch) -> None:
+        try:
+            self.stylus.scripted_touch(touch)
+        except ValueError as error:
+            log.warning("lesson touch not shown: %s", error)
+
     def set_view_state(self, state: ViewState) -> None:
         self.view_state = state
         if self.stylus is not None:

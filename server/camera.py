@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,12 +87,22 @@ def _ease(s: float) -> float:
 
 
 class CameraTween:
-    """Interpolates between two camera poses over ``duration_s`` of wall time."""
+    """Interpolates between two camera poses over ``duration_s`` of wall time.
+
+    ``easing`` maps the elapsed fraction to the fraction of the way (a lesson may name its curve,
+    ``server.lessons.EASINGS``); the default is the smoothstep the preset buttons use.
+    """
 
     def __init__(
-        self, start: CameraPose, end: CameraPose, duration_s: float = TRANSITION_S, now: float | None = None
+        self,
+        start: CameraPose,
+        end: CameraPose,
+        duration_s: float = TRANSITION_S,
+        now: float | None = None,
+        easing: Callable[[float], float] | None = None,
     ) -> None:
         self.start, self.end = start, end
+        self._easing = easing or _ease
         self.duration_s = max(float(duration_s), 1e-3)
         self.started = time.monotonic() if now is None else now
         a = start.position - start.look_at
@@ -100,7 +111,7 @@ class CameraTween:
         self._direction = (a / max(self._length[0], 1e-9), b / max(self._length[1], 1e-9))
 
     def pose_at(self, now: float) -> CameraPose:
-        s = _ease((now - self.started) / self.duration_s)
+        s = self._easing(min(max((now - self.started) / self.duration_s, 0.0), 1.0))
         look_at = self.start.look_at + s * (self.end.look_at - self.start.look_at)
         direction = _slerp(self._direction[0], self._direction[1], s)
         length = self._length[0] + s * (self._length[1] - self._length[0])

@@ -14,6 +14,9 @@ import threading
 import time
 from collections.abc import Sequence
 
+from .lesson_runtime import DEFAULT_MAX_STUDENTS, MAX_STUDENTS_MEASUREMENT
+from .progress import DATA_DIR_ENV
+
 BENCHMARKS = ("chainmail", "thorax", "stream", "haptics")
 # --port-fallback tries this many ports above the requested one.
 PORT_FALLBACK_RANGE = 100
@@ -56,7 +59,30 @@ def _build_parser() -> argparse.ArgumentParser:
         "--sex", choices=("male", "female"), default="male", help="subject (default: %(default)s)"
     )
     serve.add_argument(
-        "--lesson", metavar="FILE", help="lesson script to run (lesson scripts are not supported yet)"
+        "--lesson",
+        metavar="NAME",
+        help="start this lesson: a shipped lesson's name (tour, spirogram, ...) or a lesson file; it is "
+        "checked before the thorax is built. The browser's lesson picker offers the others",
+    )
+    serve.add_argument(
+        "--self-paced",
+        action="store_true",
+        help="every browser works through lessons on its own (its own step, camera, breathing and score) "
+        "instead of following a presenter",
+    )
+    serve.add_argument(
+        "--max-students",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"with --self-paced: students at once; a browser past it is told the class is full "
+        f"(default: {DEFAULT_MAX_STUDENTS}; {MAX_STUDENTS_MEASUREMENT})",
+    )
+    serve.add_argument(
+        "--data-dir",
+        metavar="DIR",
+        default=None,
+        help=f"folder for students' saved progress (default: ${DATA_DIR_ENV}, else ~/.local/share/ribcage)",
     )
     serve.add_argument(
         "--presenter-key",
@@ -158,14 +184,36 @@ def _progress_printer():
     return progress
 
 
-def _serve(args: argparse.Namespace) -> int:
+def _lesson_setup(args: argparse.Namespace):
+    """The lessons to run, checked now (before the thorax is built); None and a message if not."""
+    from pathlib import Path
+
+    from .lesson_runtime import LessonSetup
+    from .lessons import LessonError, load_lesson, resolve_lesson
+
+    if args.max_students is not None and not args.self_paced:
+        return None, "--max-students needs --self-paced"
+    if args.max_students is not None and args.max_students < 1:
+        return None, f"--max-students {args.max_students}: at least one student"
+    lesson = None
     if args.lesson is not None:
-        print(
-            f"ribcage serve: --lesson {args.lesson}: lesson scripts are not supported yet (they arrive with "
-            f"the lessons issue); start without --lesson.",
-            file=sys.stderr,
-        )
+        try:
+            lesson = load_lesson(resolve_lesson(args.lesson))
+        except LessonError as error:
+            return None, f"--lesson {args.lesson}: the lesson cannot run:\n{error}"
+    data_dir = Path(args.data_dir).expanduser() if args.data_dir else None
+    setup = LessonSetup(
+        lesson=lesson, self_paced=args.self_paced, max_students=args.max_students, data_dir=data_dir
+    )
+    return setup, None
+
+
+def _serve(args: argparse.Namespace) -> int:
+    lessons, problem = _lesson_setup(args)
+    if problem is not None:
+        print(f"ribcage serve: {problem}", file=sys.stderr)
         return 2
+    args.lessons = lessons
     if not 0 <= args.port <= 65535:
         print(f"ribcage serve: --port {args.port} is not a port number (0-65535)", file=sys.stderr)
         return 2
@@ -368,6 +416,7 @@ def _serve_on(args: argparse.Namespace, port: int) -> int:
             require_key=args.require_key,
             rates={"follower": args.follower_rate, "presenter": args.presenter_rate},
             verbose=args.verbose,
+            lessons=args.lessons,
         )
     except ValueError as error:
         simulation.stop()
@@ -420,6 +469,12 @@ def _announce_and_wait(app, args: argparse.Namespace, port: int) -> int:
                 f"found; is the network up?)",
                 flush=True,
             )
+    setup = args.lessons
+    if setup is not None and setup.lesson is not None:
+        mode = "self-paced" if setup.self_paced else "lecture mode"
+        print(f"Lesson: {setup.lesson.title} ({len(setup.lesson.steps)} steps, {mode})", flush=True)
+    if setup is not None and setup.self_paced:
+        print(f"Self-paced: up to {app.lessons.cap} students at once", flush=True)
     print(f"Ribcage is running: open {app.url} in a browser (Ctrl+C to stop)", flush=True)
     forever = threading.Event()
     while not forever.wait(1.0):  # until Ctrl+C or SIGTERM raises

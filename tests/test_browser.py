@@ -138,3 +138,77 @@ def test_a_follower_page_has_no_presenter_controls(app_factory, browser_page):
     assert eventually(lambda: len(app.presenters()) == 1, 30.0)
     ARTIFACTS.mkdir(exist_ok=True)
     page.screenshot(path=str(ARTIFACTS / "browser-presenter-after-key.png"), timeout=SLOW_MS)
+
+
+def _record_frames(page) -> list:
+    """Every message the page's websocket receives from now on, decoded with ``server.wire``."""
+    from server.wire import decode_frame
+
+    messages: list = []
+
+    def on_socket(socket) -> None:
+        def received(payload) -> None:
+            if isinstance(payload, bytes):
+                messages.extend(decode_frame(payload, with_buffers=False)[0])
+
+        socket.on("framereceived", received)
+
+    page.on("websocket", on_socket)
+    return messages
+
+
+def _last(messages: list, kind: str, **match):
+    found = [
+        m for m in list(messages) if m.get("type") == kind and all(m.get(k) == v for k, v in match.items())
+    ]
+    return found[-1] if found else None
+
+
+def test_a_lesson_steps_in_lecture_mode_with_a_second_browser_following(app_factory, browser_page, tmp_path):
+    from tests.lesson_support import KEY, setup_for
+
+    app = app_factory(presenter_key=KEY, lessons=setup_for(tmp_path), stylus=False)
+    presenter = browser_page
+    presenter.goto(app.url)
+    presenter.get_by_role("tab", name="Present").click()
+    presenter.get_by_text("Presenter key", exact=True).locator("xpath=following::input[1]").fill(KEY)
+    presenter.get_by_role("button", name="Present", exact=True).click()
+    next_step = presenter.get_by_role("button", name="Next step ▶", exact=True)
+    next_step.wait_for(state="visible")
+
+    follower = presenter.context.new_page()
+    follower.set_default_timeout(SLOW_MS)
+    received = _record_frames(follower)
+    follower.goto(app.url)
+    follower.get_by_text("step 1 of 5", exact=False).first.wait_for(state="visible")
+    assert eventually(lambda: len(app.followers()) == 1, 30.0)
+    centre = app.centre
+
+    def follower_sees(lungs_visible: bool, camera_test) -> bool:
+        seen = _last(received, "SetSceneNodeVisibilityMessage", name="/thorax/lungs/left", owner="")
+        camera = _last(received, "SetCameraPositionMessage")
+        return (
+            seen is not None
+            and seen["visible"] is lungs_visible
+            and camera is not None
+            and camera_test(np.asarray(camera["position"]) - centre)
+        )
+
+    # Step 1: from the front, lungs hidden; step 2: from the left, lungs shown; step 3: from the right.
+    assert eventually(lambda: follower_sees(False, lambda p: p[1] > 0.3), 60.0)
+    next_step.click()
+    follower.get_by_text("step 2 of 5", exact=False).first.wait_for(state="visible")
+    assert eventually(lambda: follower_sees(True, lambda p: p[0] < -0.3), 60.0)
+
+    # The question of step 2, answered by clicking in the follower's page.
+    follower.get_by_role("button", name="B", exact=True).click()
+    follower.get_by_text("Correct.", exact=False).first.wait_for(state="visible")
+    follower.get_by_text("B is right.", exact=False).first.wait_for(state="visible")
+    presenter.get_by_text("1 of 2 answered, 1 correct", exact=False).first.wait_for(state="visible")
+    assert [a.picked for a in app.lessons.answers[2].values()] == [("B",)]
+
+    next_step.click()
+    follower.get_by_text("step 3 of 5", exact=False).first.wait_for(state="visible")
+    assert eventually(lambda: follower_sees(True, lambda p: p[0] > 0.3), 60.0)
+    ARTIFACTS.mkdir(exist_ok=True)
+    follower.screenshot(path=str(ARTIFACTS / "browser-lesson-follower.png"), timeout=SLOW_MS)

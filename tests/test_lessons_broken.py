@@ -222,6 +222,18 @@ EXPECTED = {
             "beyond the inspiratory capacity 3500 mL of this subject; allowed 0 < tidal_volume_ml <= 3500 mL"
         ),
     ],
+    "images.toml": [
+        (
+            "step 1 (\"A spirogram\"): text: image '![a spirogram](https://example.org/spirogram.png)' "
+            "is not shown: the viewer shows no pictures, so that the page fetches nothing from the internet "
+            "and reads no files; describe it in words or show it in the 3-D view"
+        ),
+        (
+            "step 1 (\"A spirogram\"): quiz.question: image '![trace](figures/trace.png)' is not shown: "
+            "the viewer shows no pictures, so that the page fetches nothing from the internet and reads no "
+            "files; describe it in words or show it in the 3-D view"
+        ),
+    ],
     "html.toml": [
         (
             "title: HTML '<b>' is not rendered, the viewer shows it as text; write markdown instead "

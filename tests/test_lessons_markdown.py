@@ -1,5 +1,6 @@
-"""markdown_safe: lesson markdown keeps its formatting, but HTML, entities and non-web links come out
-inert, checked against exact strings, a CommonMark renderer and viser's own server-side image pass."""
+"""markdown_safe: lesson markdown keeps its formatting, but HTML, entities, images and non-web links
+come out inert, checked against exact strings, a CommonMark renderer and viser's own server-side image
+pass."""
 
 from __future__ import annotations
 
@@ -26,7 +27,13 @@ from server.lessons import markdown_problems, markdown_safe
         ("[click](data:text/html,hi)", "[click]\\(data:text/html,hi)"),
         ("<javascript:alert(1)>", "&lt;javascript:alert(1)>"),
         ("[x]: javascript:alert(1)\n\n[y][x]", "[x\\]: javascript:alert(1)\n\n[y][x]"),
-        ("![x](/etc/passwd.png)", "![x]\\(/etc/passwd.png)"),
+        ("![x](/etc/passwd.png)", "!\\[x]\\(/etc/passwd.png)"),
+        # A web image would make the page fetch from the internet (issue 7): no image is shown.
+        ("![figure](https://example.org/spirogram.png)", "!\\[figure](https://example.org/spirogram.png)"),
+        (
+            "![figure][s]\n\n[s]: https://example.org/s.png",
+            "!\\[figure][s]\n\n[s]: https://example.org/s.png",
+        ),
         ("&lt;b&gt; &#60;", "&amp;lt;b&amp;gt; &amp;#60;"),
         ("`<b>`", "`&lt;b>`"),
     ],
@@ -40,7 +47,6 @@ def test_html_entities_and_script_links_become_text(text, safe):
     [
         "**Bold**, *italic* and a list:\n\n- one\n- two\n\n| a | b |\n|---|---|\n| 1 | 2 |",
         "[West](https://example.org/west) and [mail](mailto:teacher@example.org)",
-        "![figure](https://example.org/spirogram.png)",
         "> A quotation, and a pressure > 5 cmH2O.",
     ],
 )
@@ -61,7 +67,6 @@ _MARKDOWN_TAGS = {
     "em",
     "strong",
     "a",
-    "img",
     "code",
     "pre",
     "ul",
@@ -151,6 +156,7 @@ _TOKENS = st.sampled_from(
 @settings(max_examples=400, deadline=None)
 @given(st.lists(_TOKENS, max_size=40).map("".join))
 def test_no_text_renders_to_html_beyond_markdown_or_a_non_web_link(text):
+    # "img" is not among the allowed tags: no text may render a picture, wherever it points.
     for tag, attrs in _rendered_tags(markdown_safe(text)):
         assert tag in _MARKDOWN_TAGS, (text, tag)
         assert not any(name.startswith("on") for name in attrs), (text, attrs)
@@ -186,6 +192,25 @@ def test_problems_name_each_tag_entity_and_link():
         "link to 'file.html' is shown as text; only links starting http://, https:// or mailto: work",
         "link to 'javascript:go()' is shown as text; only links starting http://, https:// or mailto: work",
     ]
+
+
+def test_problems_name_each_image_once():
+    message = (
+        "is not shown: the viewer shows no pictures, so that the page fetches nothing from the "
+        "internet and reads no files; describe it in words or show it in the 3-D view"
+    )
+    assert markdown_problems("A figure: ![spirogram](https://example.org/s.png) and ![x](local.png)") == [
+        f"image '![spirogram](https://example.org/s.png)' {message}",
+        f"image '![x](local.png)' {message}",
+    ]
+
+
+def test_the_image_renderer_would_show_a_web_image_unescaped():
+    assert ("img", {"src": "https://example.org/s.png", "alt": "s"}) in _rendered_tags(
+        "![s](https://example.org/s.png)"
+    )
+    safe = markdown_safe("![s](https://example.org/s.png)")
+    assert not any(tag == "img" for tag, _ in _rendered_tags(safe))
 
 
 def test_prose_with_a_bracket_and_colon_is_not_reported():

@@ -1,4 +1,4 @@
-"""Lesson text is markdown and nothing else: make any HTML, entity or script link in it inert.
+"""Lesson text is markdown and nothing else: make any HTML, entity, image or script link in it inert.
 
 viser's markdown widget renders raw HTML unsanitised (react-markdown with ``rehypeRawDom``, see
 viser/client/src/Markdown.tsx) and, on the server, replaces every ``![alt](path)`` whose path does
@@ -8,9 +8,12 @@ viser/_gui_handles.py). So before any lesson string reaches ``add_markdown`` it 
 
 * turns every ``<`` into ``&lt;`` and every ``&`` into ``&amp;``, so tags and entities are shown
   as typed (no tag can open without a raw ``<``);
-* breaks every link, image and link definition whose destination is not ``http://``, ``https://``
-  or ``mailto:`` (``javascript:``, ``data:``, a file path) by escaping the bracket, so it shows as
-  text and viser's image pass no longer matches it.
+* breaks every image (``![alt](...)``, wherever it points) by escaping its bracket, so it shows as
+  text: the page must fetch nothing from the internet (issue 7), and viser's image pass, which would
+  read the named file from the server's disk, no longer matches it;
+* breaks every link and link definition whose destination is not ``http://``, ``https://`` or
+  ``mailto:`` (``javascript:``, ``data:``, a file path) the same way. A web link stays: it fetches
+  nothing until a reader chooses to follow it.
 
 Code spans and code blocks are escaped like everything else: lessons have no use for code, and
 telling code from prose exactly as the browser's parser does is where escapers go wrong. (A ``<``
@@ -33,6 +36,10 @@ _SAFE = "|".join(re.escape(prefix) for prefix in SAFE_LINK_PREFIXES)
 _UNSAFE_INLINE = re.compile(rf"\]\((?!\s*(?:{_SAFE}))", re.IGNORECASE)
 _UNSAFE_DEFINITION = re.compile(rf"\]:(?![ \t]*\n?[ \t]*(?:{_SAFE}))", re.IGNORECASE)
 
+# "![" opens an image whatever follows; escaping the bracket leaves a literal "![".
+_IMAGE_OPENER = "!["
+# For messages: the image as written, up to a sensible length (inline or reference form).
+_IMAGE = re.compile(r"!\[[^\]\n]{0,60}\](?:\([^)\n]{0,80}\)?|\[[^\]\n]{0,40}\])?")
 _TAG = re.compile(r"<[A-Za-z!?/][^<>\n]{0,40}>?")
 _ENTITY = re.compile(r"&(?:#[0-9]{1,7}|#[xX][0-9A-Fa-f]{1,6}|[A-Za-z][A-Za-z0-9]{1,31});")
 _INLINE_DESTINATION = re.compile(r"\]\(\s*(\S{0,60})")
@@ -42,10 +49,12 @@ _DEFINITION_LINE = re.compile(r"^[ \t>]{0,6}\[[^\]\n^][^\]\n]*\]:[ \t]*\n?[ \t]*
 
 
 def markdown_safe(text: str) -> str:
-    """``text`` with its markdown formatting kept and all HTML, entities and non-web links inert.
+    """``text`` with its markdown formatting kept and all HTML, entities, images and non-web links
+    inert.
 
     Apply it once, to the text exactly as written (a second pass would show "&amp;amp;").
     """
+    text = text.replace(_IMAGE_OPENER, "!\\[")
     text = _UNSAFE_INLINE.sub(r"]\\(", text)
     text = _UNSAFE_DEFINITION.sub(r"\\]:", text)
     return text.replace("&", "&amp;").replace("<", "&lt;")
@@ -54,6 +63,13 @@ def markdown_safe(text: str) -> str:
 def markdown_problems(text: str) -> list[str]:
     """Why parts of ``text`` would not show as the author meant, one message per finding."""
     problems = []
+    images = [match.span() for match in _IMAGE.finditer(text)]
+    for start, end in images:
+        problems.append(
+            f"image {text[start:end]!r} is not shown: the viewer shows no pictures, so that the page "
+            f"fetches nothing from the internet and reads no files; describe it in words or show it "
+            f"in the 3-D view"
+        )
     for match in _TAG.finditer(text):
         problems.append(
             f"HTML {match.group(0)!r} is not rendered, the viewer shows it as text; write markdown instead "
@@ -64,6 +80,7 @@ def markdown_problems(text: str) -> list[str]:
     destinations = [
         _without_closing_paren(_INLINE_DESTINATION.match(text, m.start()).group(1))
         for m in _UNSAFE_INLINE.finditer(text)
+        if not any(start <= m.start() < end for start, end in images)  # reported as an image
     ]
     destinations += [
         m.group(1)
