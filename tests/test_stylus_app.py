@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -103,3 +105,19 @@ def test_a_students_stylus_feels_the_lung_without_denting_it_for_the_class(lectu
         settle(app)
     _drag(follower, "end", _lung_node(app.broadcast), owner="")
     assert eventually(lambda: not app.stylus.desk.stroking(student))
+
+
+def test_a_lessons_scripted_touch_presses_the_organ_for_everyone_then_lifts(app_factory, clients):
+    app = app_factory()
+    clients(app)
+    _hide_chest_wall(app)
+    app.scripted_touch(SimpleNamespace(organ="lung_R", at="centre", depth_mm=5.0, duration_s=0.5))
+    assert eventually(lambda: "lung_R" in app.sim.bus.latest().undented, 30.0)
+    assert eventually(lambda: app.sim.bus.latest().undented == {}, 30.0)
+    assert app.stylus.lesson_view is not None  # drawn in the shared scene, for every browser
+
+
+def test_a_scripted_touch_on_an_unknown_organ_is_refused_by_name(app_factory):
+    app = app_factory()
+    with pytest.raises(ValueError, match="scripted touch: unknown organ 'lung_Q'"):
+        app.stylus.scripted_touch(SimpleNamespace(organ="lung_Q", at="centre", depth_mm=5.0, duration_s=0.5))
