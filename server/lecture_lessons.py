@@ -32,7 +32,7 @@ from .actions import shared
 from .camera import CameraPose, CameraTween
 from .controls import REGION_TITLES
 from .lesson_panel import LessonPanel
-from .lesson_runtime import LessonDispatch, LessonSetup, QuizClicks, apply_breathing
+from .lesson_runtime import LessonDispatch, LessonSetup, QuizClicks, apply_breathing, checked_choice
 from .lesson_scene import AnnotationLayer, camera_shot
 from .lesson_text import (
     Answer,
@@ -196,14 +196,9 @@ class LectureLessons:
 
     def answer_choice(self, session, picked) -> None:
         quiz = self._quiz()
-        if quiz is None or quiz.kind != "choice":
-            return
-        chosen = tuple(str(choice) for choice in (picked if isinstance(picked, (list, tuple)) else (picked,)))
-        if not chosen or not set(chosen) <= set(quiz.choices):
-            log.warning("client %s sent an answer that is not among the choices: %r", session.id, chosen)
-            return
-        ordered = tuple(choice for choice in quiz.choices if choice in chosen)
-        self._record(session, Answer(ordered, quiz.is_correct(ordered)))
+        ordered = checked_choice(quiz, picked, session.id)
+        if ordered is not None:
+            self._record(session, Answer(ordered, quiz.is_correct(ordered)))
 
     def set_name(self, session, raw) -> None:
         browser = self.browsers.get(session.id)

@@ -248,3 +248,15 @@ def apply_breathing(app, wanted: BreathingState) -> None:
         sim.command("set_inspiration", float(wanted.held_inspiration), settle=True)
     elif sim.paused != wanted.paused:
         sim.set_paused(bool(wanted.paused))
+
+
+def checked_choice(quiz, picked, session_id: int) -> tuple[str, ...] | None:
+    """A choice quiz's answer from a browser, in the quiz's order, or None (logged) when it is not one:
+    a forged or stale message may name choices the question does not have."""
+    if quiz is None or quiz.kind != "choice":
+        return None
+    chosen = tuple(str(choice) for choice in (picked if isinstance(picked, (list, tuple)) else (picked,)))
+    if not chosen or not set(chosen) <= set(quiz.choices):
+        log.warning("client %s sent an answer that is not among the choices: %r", session_id, chosen)
+        return None
+    return tuple(choice for choice in quiz.choices if choice in chosen)

@@ -51,7 +51,7 @@ from .camera import CameraPose, CameraTween
 from .controls import REGION_TITLES
 from .labels import LabelLayer
 from .lesson_panel import LessonPanel
-from .lesson_runtime import DEFAULT_MAX_STUDENTS, LessonDispatch, LessonSetup, QuizClicks
+from .lesson_runtime import DEFAULT_MAX_STUDENTS, LessonDispatch, LessonSetup, QuizClicks, checked_choice
 from .lesson_scene import AnnotationLayer, camera_shot
 from .lesson_text import (
     Answer,
@@ -297,14 +297,9 @@ class SelfPacedLessons:
     def answer_choice(self, session, picked) -> None:
         student = self.students[session.id]
         quiz = self._quiz(student)
-        if quiz is None or quiz.kind != "choice":
-            return
-        chosen = tuple(str(choice) for choice in (picked if isinstance(picked, (list, tuple)) else (picked,)))
-        if not chosen or not set(chosen) <= set(quiz.choices):
-            log.warning("client %s sent an answer that is not among the choices: %r", session.id, chosen)
-            return
-        ordered = tuple(choice for choice in quiz.choices if choice in chosen)
-        self._record(student, Answer(ordered, quiz.is_correct(ordered)))
+        ordered = checked_choice(quiz, picked, session.id)
+        if ordered is not None:
+            self._record(student, Answer(ordered, quiz.is_correct(ordered)))
 
     def set_name(self, session, raw) -> None:
         student = self.students[session.id]

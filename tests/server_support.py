@@ -12,7 +12,7 @@ import time
 from server.app import RibcageApp
 from tests.thorax_double import build_thorax_double
 
-__all__ = ["eventually", "make_thorax", "settle"]
+__all__ = ["eventually", "make_thorax", "presenter_and_follower", "settle"]
 
 
 def make_thorax():
@@ -32,3 +32,15 @@ def eventually(predicate, timeout_s: float = 30.0, interval_s: float = 0.02) -> 
 def settle(app: RibcageApp) -> None:
     """Wait until the UI thread has run everything posted so far."""
     app.scheduler.call(lambda: None)
+
+
+def presenter_and_follower(app: RibcageApp, connect, key: str):
+    """On a key-mode ``app``: a browser that entered ``key`` and presents, and one that follows.
+    ``connect`` is the ``clients`` fixture."""
+    presenter = connect(app)
+    presenter.set_value(presenter.wait_gui("Presenter key").uuid, key)
+    presenter.click(presenter.find_gui("Present").uuid)
+    assert presenter.wait_until(lambda: presenter.has_gui("Pause"), 30.0)
+    follower = connect(app)
+    assert eventually(lambda: len(app.followers()) == 1)
+    return presenter, follower

@@ -9,6 +9,7 @@ Under ``CI=true`` a missing Chromium or Playwright fails the test; elsewhere it 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import tempfile
@@ -43,8 +44,9 @@ def _missing(reason: str):
     pytest.skip(reason)
 
 
-@pytest.fixture
-def browser_page():
+@contextlib.contextmanager
+def open_page(viewport=None):
+    """A page in Debian's Chromium with a throwaway profile (skipped, or failed under CI, without it)."""
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
@@ -58,7 +60,7 @@ def browser_page():
             executable_path=CHROMIUM,
             headless=True,
             args=CHROMIUM_ARGS,
-            viewport={"width": 1000, "height": 700},
+            viewport=viewport or {"width": 1000, "height": 700},
         )
         try:
             page = context.pages[0] if context.pages else context.new_page()
@@ -67,6 +69,12 @@ def browser_page():
         finally:
             context.close()
             shutil.rmtree(profile, ignore_errors=True)
+
+
+@pytest.fixture
+def browser_page():
+    with open_page() as page:
+        yield page
 
 
 def _scene_pixels(page):

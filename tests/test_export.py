@@ -14,10 +14,8 @@ import functools
 import http.server
 import io
 import json
-import os
 import re
 import shutil
-import tempfile
 import threading
 from pathlib import Path
 
@@ -35,9 +33,9 @@ from server.export_markdown import render_markdown
 from server.export_pack import Pack, PackedStep, pack_recordings, split_recording, unpack_inner
 from server.lessons import Annotation, StylusTouch
 from server.view_state import ViewState
+from tests.test_browser import ARTIFACTS, SLOW_MS, open_page
 from tests.thorax_double import build_thorax_double
 
-ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 SCRIPT_TEXT = "Watch the **ribs** rise. <script>alert('lesson')</script> <img src=x onerror=alert(2)>"
 
 LESSON = ExportLesson(
@@ -506,51 +504,10 @@ def test_an_earlier_export_is_replaced_and_a_failed_one_leaves_nothing_behind(tm
 
 # --- in a browser ------------------------------------------------------------------------------
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
-# Software rendering makes the page slow to react; these are upper bounds, not expectations.
-SLOW_MS = 90_000
-
-
-def _missing(reason: str):
-    if os.environ.get("CI") == "true":
-        pytest.fail(f"browser test cannot run under CI: {reason}")
-    pytest.skip(reason)
-
-
 @pytest.fixture
 def browser_page():
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:
-        _missing("the playwright Python package is not installed (pip install -e '.[dev]')")
-    if not (os.path.exists(CHROMIUM) and os.access(CHROMIUM, os.X_OK)):
-        _missing(f"{CHROMIUM} not found (Debian: apt-get install -y chromium)")
-    profile = tempfile.mkdtemp(prefix="ribcage-chromium-")
-    with sync_playwright() as playwright:
-        context = playwright.chromium.launch_persistent_context(
-            profile,
-            executable_path=CHROMIUM,
-            headless=True,
-            args=CHROMIUM_ARGS,
-            viewport={"width": 1200, "height": 850},
-        )
-        try:
-            page = context.pages[0] if context.pages else context.new_page()
-            page.set_default_timeout(SLOW_MS)
-            yield page
-        finally:
-            context.close()
-            shutil.rmtree(profile, ignore_errors=True)
+    with open_page({"width": 1200, "height": 850}) as page:
+        yield page
 
 
 @contextlib.contextmanager

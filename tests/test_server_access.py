@@ -19,7 +19,7 @@ import zstandard
 
 from server.actions import Actions
 from server.wire import WireClient
-from tests.server_support import eventually, settle
+from tests.server_support import eventually, presenter_and_follower, settle
 
 # The Chromium fixture of the browser tests (Debian's Chromium; under CI=true a missing one fails).
 from tests.test_browser import browser_page  # noqa: F401
@@ -66,12 +66,9 @@ class CapturingClient(WireClient):
 
 @pytest.fixture
 def lecture(app_factory, clients):
+    """A key-mode server with one presenter (entered the key) and one follower."""
     app = app_factory(presenter_key=KEY)
-    presenter = clients(app)
-    presenter.set_value(presenter.wait_gui("Presenter key").uuid, KEY)
-    presenter.click(presenter.find_gui("Present").uuid)
-    assert presenter.wait_until(lambda: presenter.has_gui("Pause"), 30.0)
-    follower = clients(app)
+    presenter, follower = presenter_and_follower(app, clients, KEY)
     return app, presenter, follower
 
 

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from tests.server_support import eventually, settle
+from tests.server_support import eventually, presenter_and_follower, settle
 
 KEY = "test-key-42"
 
@@ -17,11 +17,7 @@ KEY = "test-key-42"
 def lecture(app_factory, clients):
     """A key-mode server with one presenter (entered the key) and one follower."""
     app = app_factory(presenter_key=KEY)
-    presenter = clients(app)
-    presenter.set_value(presenter.wait_gui("Presenter key").uuid, KEY)
-    presenter.click(presenter.find_gui("Present").uuid)
-    assert presenter.wait_until(lambda: presenter.has_gui("Pause"), 30.0)
-    follower = clients(app)
+    presenter, follower = presenter_and_follower(app, clients, KEY)
     return app, presenter, follower
 
 

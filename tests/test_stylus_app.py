@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from server.view_state import CHEST_WALL_GROUPS
-from tests.server_support import eventually, settle
+from tests.server_support import eventually, presenter_and_follower, settle
 
 KEY = "stylus-test-key"
 
@@ -80,13 +80,9 @@ def test_a_plain_drag_is_left_to_the_camera(app_factory, clients):
 
 @pytest.fixture
 def lecture(app_factory, clients):
+    """A key-mode server with one presenter (entered the key) and one follower."""
     app = app_factory(presenter_key=KEY)
-    presenter = clients(app)
-    presenter.set_value(presenter.wait_gui("Presenter key").uuid, KEY)
-    presenter.click(presenter.find_gui("Present").uuid)
-    assert presenter.wait_until(lambda: presenter.has_gui("Pause"), 30.0)
-    follower = clients(app)
-    assert eventually(lambda: len(app.followers()) == 1)
+    presenter, follower = presenter_and_follower(app, clients, KEY)
     return app, presenter, follower
 
 
