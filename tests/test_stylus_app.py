@@ -89,6 +89,9 @@ def lecture(app_factory, clients):
 def test_a_students_stylus_feels_the_lung_without_denting_it_for_the_class(lecture):
     app, _presenter, follower = lecture
     student = app.followers()[0].id
+    # A following browser's camera is the presenter's; this student looks for itself.
+    follower.set_value(follower.wait_gui("Follow the presenter's camera").uuid, False)
+    assert eventually(lambda: app.sessions[student].follow is False)
     _hide_chest_wall(app)
     _aim_at_the_right_lung(app, follower, student)
     _drag(follower, "start", _lung_node(app.broadcast), owner="")
