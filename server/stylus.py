@@ -536,7 +536,16 @@ class StylusService:
         for handle, _organ_id, _region in tier.part_handles():
             handle.on_drag("left", modifier=STYLUS_MODIFIER)(self._on_drag)
 
+    def offered(self) -> bool:
+        """Self-paced students each see their own breathing (from shared breath tables) while the loop feels
+        the one shared thorax, so a stylus there would press a lung that is not where the student sees it;
+        until each student has surfaces of their own, the stylus is offered in lecture mode only."""
+        lessons = self.app.lessons
+        return lessons is None or getattr(lessons, "presenters_allowed", True)
+
     def session_built(self, session) -> None:
+        if not self.offered():
+            return
         view = StylusView(self.desk, session.client.scene, session.client.gui, self.app.sim.organs)
         view.build_gui(lambda depth: self._set_depth(session.id, depth))
         self.views[session.id] = view
@@ -556,7 +565,7 @@ class StylusService:
     async def _on_drag(self, event) -> None:
         # async: viser awaits it on its event loop, which keeps start, update and end in order.
         session = self.app.sessions.get(event.client_id)
-        if session is None:
+        if session is None or session.id not in self.views:
             return
         if event.phase == "end":
             self.desk.end(session.id)

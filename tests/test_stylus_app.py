@@ -120,3 +120,14 @@ def test_a_scripted_touch_on_an_unknown_organ_is_refused_by_name(app_factory):
     app = app_factory()
     with pytest.raises(ValueError, match="scripted touch: unknown organ 'lung_Q'"):
         app.stylus.scripted_touch(SimpleNamespace(organ="lung_Q", at="centre", depth_mm=5.0, duration_s=0.5))
+
+
+def test_self_paced_students_are_not_offered_a_stylus_that_would_miss_what_they_see(app_factory, clients, tmp_path):
+    from tests.lesson_support import markdown_with, setup_for
+
+    app = app_factory(lessons=setup_for(tmp_path, self_paced=True, max_students=2))
+    client = clients(app)
+    assert client.wait_until(lambda: bool(markdown_with(client, "step 1 of 5")), 30.0)
+    settle(app)
+    assert app.stylus.views == {}
+    assert not markdown_with(client, "Hold **Shift** and drag")
