@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: serve test bench bench-stream bench-haptics clean
+.PHONY: serve test bench bench-stream bench-haptics bench-soak clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "Ribcage needs Python >= 3.11; set PYTHON=python3.11")'
@@ -29,6 +29,10 @@ bench-stream: $(STAMP)
 # The haptic force loop alone (thread and process variants), e.g. make bench-haptics ARGS="--seconds 20".
 bench-haptics: $(STAMP)
 	$(BIN)/ribcage bench haptics $(ARGS)
+
+# A lecture held under load (30 clients, the stylus), e.g. make bench-soak ARGS="--minutes 1 --json soak.json".
+bench-soak: $(STAMP)
+	$(BIN)/ribcage bench soak $(ARGS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -20,7 +20,7 @@ import numpy as np
 
 from .geometry.spatial import TriangleIndex, _closest_on_triangle
 
-__all__ = ["CarrierSpace", "SurfaceBinding", "SlidingContact"]
+__all__ = ["CarrierSpace", "SlidingContact", "SurfaceBinding"]
 
 
 @dataclass(frozen=True)
@@ -153,8 +153,14 @@ class SlidingContact:
 
     def place(self, points: np.ndarray, carrier_positions: np.ndarray) -> np.ndarray:
         closest = np.empty_like(points)
-        face = np.empty(len(points), dtype=np.int64)
+        face = np.full(len(points), -1, dtype=np.int64)
         _closest_among(np.ascontiguousarray(points), np.ascontiguousarray(carrier_positions), self.faces,
                        self.candidates, closest, face)
+        # A NaN compares false with every distance, so its point finds no triangle; indexing with the -1
+        # would quietly read the last face instead of failing.
+        lost = int((face < 0).sum())
+        if lost:
+            raise ValueError(f"sliding contact: {lost} of {len(points)} points found no carrier triangle "
+                             f"(non-finite points or carrier positions)")
         normal = _unit_normals(carrier_positions[self.faces[face]])
         return closest + self.offset[:, None] * normal

@@ -15,12 +15,18 @@ One frame (``advance``):
 6. The lung meshes' volume is measured; the difference from the pattern corrects the next frame's
    tendon descent (the diaphragm contracts until the lungs hold what the pattern asks, as in life).
 
+A numerical failure in one soft organ (a non-finite value, a conflict storm) is contained
+(``anatomy.containment``): that organ holds its last good state, the organs riding on it use that state,
+the event is logged once per burst on this module's logger, and ``readouts()["faults"]`` names the organ
+groups held until they recover.
+
 Readouts are absolute volumes; the display exaggeration never touches them.
 """
 
 from __future__ import annotations
 
 import difflib
+import logging
 import math
 import threading
 from collections.abc import Callable, Mapping
@@ -30,6 +36,7 @@ import numpy as np
 from . import kinematics, patterns, physiology
 from .binding import CarrierSpace
 from .cage import IDENTITY, RibCage, RigidPose
+from .containment import OrganGuard
 from .ids import rib_id
 from .measure import enclosed_volume
 from .organ import Organ
@@ -39,6 +46,8 @@ from .soft import DEFAULT_MATERIALS, CartilageCoupler, DiaphragmCoupler, LungCou
 __all__ = ["Thorax", "build_thorax", "load_thorax"]
 
 Progress = Callable[[str, float], None]
+
+log = logging.getLogger(__name__)
 
 #: Share of the volume error corrected per frame by the tendon (an integral controller).
 VOLUME_FEEDBACK_GAIN = 0.5
@@ -90,6 +99,9 @@ class Thorax:
         self._floor = CarrierSpace.of(["diaphragm"], rest, faces)
         self.lungs = LungCoupler(self.organs, self._wall, self._wall.stack(rest), self._floor,
                                  self._floor.stack(rest), self.organs["heart"], chosen["lungs"], BINDING_REACH_M)
+        # Each soft body's step is guarded: a failure in one holds that organ and the rest breathes on.
+        self._guards = {organ: OrganGuard(organ, coupler, log) for organ, coupler in
+                        (("cartilages", self.cartilages), ("diaphragm", self.diaphragm), ("lungs", self.lungs))}
         self._heart_anchor = np.asarray(self.organs["heart"].vertices[self.organs["heart"].vertex_sets["on_tendon"]],
                                         dtype=float).mean(axis=0)
 
@@ -107,6 +119,10 @@ class Thorax:
         report("calibrating the diaphragm", 0.7)
         self._calibrate()
         self._solve(self.pattern.volume_above_frc_ml(0.0), settle=True)
+        if self.faults:
+            # A model that cannot hold its rest shape is broken, not having a bad moment: refuse it.
+            raise RuntimeError(f"the thorax failed numerically while calibrating: {', '.join(self.faults)} "
+                               f"(see the warnings logged by {log.name})")
         report("ready", 1.0)
 
     # ---------------------------------------------------------------------------------------------
@@ -220,19 +236,20 @@ class Thorax:
         sternum = self.cage.sternum_pose(poses)
         for organ_id in ("sternum_manubrium", "sternum_body", "xiphoid"):
             poses[organ_id] = sternum
-        self.cartilages.step(poses)
-        deformable = self.cartilages.positions()
+        guards = self._guards
+        guards["cartilages"].step(poses)
+        deformable = dict(guards["cartilages"].positions())
         deformable.update(self.sheets.positions(poses, deformable))
         tendon = self.diaphragm.tendon_pose(descent_left_m, descent_right_m)
         presses = list(self._presses.values())
-        self.diaphragm.step(tendon, poses, deformable, [p for p in presses if p.organ_id == "diaphragm"])
-        deformable["diaphragm"] = self.diaphragm.positions()
+        guards["diaphragm"].step(tendon, poses, deformable, [p for p in presses if p.organ_id == "diaphragm"])
+        deformable["diaphragm"] = guards["diaphragm"].positions()
         anchor = tendon.apply(self._heart_anchor)
         poses["heart"] = RigidPose(np.eye(3), anchor - self._heart_anchor)
         wall = self._wall.stack({i: (poses[i].apply(self.organs[i].vertices) if i in poses else deformable[i])
                                  for i in self._wall.ids})
-        self.lungs.step(wall, deformable["diaphragm"], [p for p in presses if p.organ_id != "diaphragm"])
-        deformable.update(self.lungs.positions())
+        guards["lungs"].step(wall, deformable["diaphragm"], [p for p in presses if p.organ_id != "diaphragm"])
+        deformable.update(guards["lungs"].positions())
         self._poses = poses
         self._deformable = deformable
         self._tendon = tendon
@@ -293,8 +310,9 @@ class Thorax:
         self._reset_bodies()
 
     def _reset_bodies(self) -> None:
-        for coupler in (self.cartilages, self.diaphragm, self.lungs):
-            coupler.body.reset()
+        for guard in self._guards.values():
+            guard.coupler.body.reset()
+            guard.remember()
 
     def _rib_volume_ml(self, fraction: float) -> float:
         return self._rib_volume_per_fraction * fraction
@@ -385,7 +403,15 @@ class Thorax:
                 "tidal_volume_ml": tidal,
                 "minute_ventilation_l_min": rate * tidal / 1000.0,
                 "exaggeration": self._exaggeration,
+                "faults": self.faults,
             }
+
+    @property
+    def faults(self) -> tuple[str, ...]:
+        """Organ groups in a burst of numerical failures (``anatomy.containment``): held at their last good
+        state while they fail, and listed until they have recovered."""
+        with self._lock:
+            return tuple(organ for organ, guard in self._guards.items() if guard.faulted)
 
     def _excursions_mm(self) -> dict[str, float]:
         organ = self.organs["diaphragm"]

@@ -30,8 +30,8 @@ def run_benchmark(
     name: str, json_path: str | None = None, quick: bool = False, options: dict | None = None
 ) -> int:
     """Run benchmark ``name`` (or "all"); ``options`` are benchmark-specific (stream: clients, seconds;
-    haptics: seconds)."""
-    if name not in ("chainmail", "thorax", "stream", "haptics", "all"):
+    haptics: seconds; soak: minutes)."""
+    if name not in ("chainmail", "thorax", "stream", "haptics", "soak", "all"):
         raise ValueError(f"unknown benchmark {name!r}")
     import importlib
 
@@ -44,13 +44,18 @@ def run_benchmark(
         return importlib.import_module("bench.thorax_bench").main(quick=quick)
 
     def stream():
-        return importlib.import_module("bench.stream_bench").main(quick=quick, **options)
+        return importlib.import_module("bench.stream_bench").main(
+            quick=quick, clients=options.get("clients"), seconds=options.get("seconds")
+        )
 
     def haptics():
         return importlib.import_module("bench.haptics_bench").main(quick=quick, seconds=options.get("seconds"))
 
+    def soak():
+        return importlib.import_module("bench.soak_bench").main(quick=quick, minutes=options.get("minutes"))
+
     # Imported only when run, so one benchmark's dependencies cannot break the other.
-    runners = {"chainmail": chainmail, "thorax": thorax, "stream": stream, "haptics": haptics}
+    runners = {"chainmail": chainmail, "thorax": thorax, "stream": stream, "haptics": haptics, "soak": soak}
     names = list(runners) if name == "all" else [name]
     results = {}
     for each in names:

@@ -5,9 +5,10 @@ Knows nothing of anatomy or of any viewer: bodies are elements joined by links, 
 
 from .body import METHODS as METHODS
 from .body import Body as Body
+from .body import BodyState as BodyState
 from .body import DeformResult as DeformResult
 from .body import RelaxResult as RelaxResult
 from .material import RIGID as RIGID
 from .material import Material as Material
 
-__all__ = ["Body", "Material", "DeformResult", "RelaxResult", "RIGID", "METHODS"]
+__all__ = ["METHODS", "RIGID", "Body", "BodyState", "DeformResult", "Material", "RelaxResult"]

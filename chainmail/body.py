@@ -21,7 +21,7 @@ from . import config, kernels, topology
 from .material import Material
 from .validation import as_index_pairs, as_points, as_unique_indices
 
-__all__ = ["Body", "DeformResult", "RelaxResult", "METHODS"]
+__all__ = ["METHODS", "Body", "BodyState", "DeformResult", "RelaxResult"]
 
 METHODS = ("exact", "seed")
 
@@ -70,6 +70,17 @@ class RelaxResult:
     """Largest coordinate change in the last sweep, in model units."""
     converged: bool
     """True when the last sweep moved nothing measurable."""
+
+
+@dataclass(frozen=True, eq=False)
+class BodyState:
+    """Everything a :class:`Body` changes as it moves, captured by :meth:`Body.state` (private copies, in
+    the body's internal numbering: only :meth:`Body.restore` of a body with the same elements reads it)."""
+
+    elements: int
+    displacements: np.ndarray = field(repr=False)
+    base: np.ndarray = field(repr=False)
+    held: np.ndarray = field(repr=False)
 
 
 class _PassWork:
@@ -478,6 +489,24 @@ class Body:
         self._u[:] = 0.0
         self._held[:] = 0
         self._base = self._rest
+
+    def state(self) -> BodyState:
+        """A copy of the shape, base and held sponsors, for :meth:`restore`: a caller that finds a step
+        went wrong (its inputs were not finite, its sponsors kept contradicting each other) can go back to
+        the last state it trusted. Materials and links are not part of it; they do not move."""
+        return BodyState(self.n_elements, self._u.copy(), self._base.copy(), self._held.copy())
+
+    def restore(self, state: BodyState) -> None:
+        """Return exactly to a state :meth:`state` captured from a body with the same elements."""
+        if not isinstance(state, BodyState):
+            raise TypeError(f"state must be a chainmail.BodyState from Body.state(), got {type(state).__name__}")
+        if state.elements != self.n_elements:
+            raise ValueError(f"state holds {state.elements} elements; this body has {self.n_elements}")
+        # Copied again, so the same state can be restored more than once (a caller holding one organ's
+        # last good state for several frames restores it each frame).
+        self._u[:] = state.displacements
+        self._held[:] = state.held
+        self._base = state.base.copy()
 
     def max_violation(self) -> float:
         """Worst link-limit violation of the current shape, in model units (0 when every link is valid)."""

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from .lesson_runtime import DEFAULT_MAX_STUDENTS, MAX_STUDENTS_MEASUREMENT
 from .progress import DATA_DIR_ENV
 
-BENCHMARKS = ("chainmail", "thorax", "stream", "haptics")
+BENCHMARKS = ("chainmail", "thorax", "stream", "haptics", "soak")
 # --port-fallback tries this many ports above the requested one.
 PORT_FALLBACK_RANGE = 100
 
@@ -166,6 +166,13 @@ def _build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="stream: seconds to measure each client count (default 20); haptics: seconds per loop variant "
         "(default 60)",
+    )
+    bench.add_argument(
+        "--minutes",
+        type=float,
+        default=None,
+        metavar="M",
+        help="soak: minutes with 30 clients and the stylus (default 10; --quick: 1)",
     )
     return parser
 
@@ -499,7 +506,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "bench":
         from bench import run_benchmark
 
-        options = {"clients": args.clients, "seconds": args.seconds}
+        options = {"clients": args.clients, "seconds": args.seconds, "minutes": args.minutes}
         return run_benchmark(args.name, json_path=args.json, quick=args.quick, options=options)
     raise AssertionError(f"unhandled command {args.command!r}")
 

@@ -18,8 +18,10 @@ point at the raw buffers. Client -> server messages are plain msgpack dicts with
 from __future__ import annotations
 
 import asyncio
+import socket as stdlib_socket
 import threading
 import time
+import urllib.parse
 from collections import Counter, defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -152,6 +154,9 @@ class WireClient:
         mirror: decode binary buffers and keep scene/GUI state (tests). ``False`` only counts
             (the benchmark's many clients).
         read_delay_s: sleep this long after every frame, to play a slow client.
+        receive_buffer: the socket's receive buffer in bytes (``SO_RCVBUF``; the kernel's default, which
+            grows to megabytes, when None). A slow client with a small one is behind by seconds, not
+            minutes: the server's sends to it block instead of filling the buffer.
         stalled: never read after the replay; the server's socket buffers fill up and its sends
             to this client block, which must not slow anyone else.
         ssl_context: for a ``wss://`` URL, the TLS context to verify the server with (a reverse
@@ -164,6 +169,7 @@ class WireClient:
         *,
         mirror: bool = True,
         read_delay_s: float = 0.0,
+        receive_buffer: int | None = None,
         stalled: bool = False,
         camera_position=(0.0, 1.2, 0.0),
         camera_look_at=(0.0, 0.0, -0.12),
@@ -173,6 +179,7 @@ class WireClient:
         self.ssl_context = ssl_context
         self.mirror = mirror
         self.read_delay_s = read_delay_s
+        self.receive_buffer = receive_buffer
         self.stalled = stalled
         self._camera = (tuple(map(float, camera_position)), tuple(map(float, camera_look_at)))
         self.stats = WireStats()
@@ -256,9 +263,14 @@ class WireClient:
             loop.close()
 
     async def _main(self) -> None:
-        tls = {"ssl": self.ssl_context} if self.ssl_context is not None else {}
+        options = {"ssl": self.ssl_context} if self.ssl_context is not None else {}
+        if self.receive_buffer is not None:
+            options["sock"] = await self._small_buffer_socket()
+        # No keepalive pings: a browser sends none. A slow reader's own pings would time out behind the
+        # frames it has not read yet, and it would drop itself, which no browser does.
         async with websockets.connect(
-            self.url, subprotocols=[SUBPROTOCOL], max_size=None, compression=None, open_timeout=20, **tls
+            self.url, subprotocols=[SUBPROTOCOL], max_size=None, compression=None, open_timeout=20,
+            ping_interval=None, **options
         ) as socket:
             self._socket = socket
             await socket.send(self._camera_message(*self._camera))
@@ -272,6 +284,18 @@ class WireClient:
                     return
                 if self.read_delay_s:
                     await asyncio.sleep(self.read_delay_s)
+
+    async def _small_buffer_socket(self) -> stdlib_socket.socket:
+        parts = urllib.parse.urlsplit(self.url)
+        loop = asyncio.get_running_loop()
+        port = parts.port or (443 if parts.scheme == "wss" else 80)
+        address = (await loop.getaddrinfo(parts.hostname, port, type=stdlib_socket.SOCK_STREAM))[0]
+        sock = stdlib_socket.socket(address[0], stdlib_socket.SOCK_STREAM)
+        # Before connecting: the window the kernel advertises is settled in the handshake.
+        sock.setsockopt(stdlib_socket.SOL_SOCKET, stdlib_socket.SO_RCVBUF, int(self.receive_buffer))
+        sock.setblocking(False)
+        await asyncio.wait_for(loop.sock_connect(sock, address[4]), 20.0)
+        return sock
 
     # --- receiving ---------------------------------------------------------------------------
 

@@ -263,6 +263,53 @@ def test_reset_returns_to_rest_and_drops_held_sponsors():
     assert body.held.size == 0
 
 
+def test_restore_returns_to_the_captured_shape_base_and_held_sponsors():
+    body = sphere(1)
+    base = body.rest + [0.0, 0.0, 0.2]
+    body.deform([1, 4], body.rest[[1, 4]] * 1.05, base=base)
+    saved = body.state()
+    positions, held = body.positions, body.held
+    body.deform([2], body.rest[[2]] * 0.5)
+    body.relax(iterations=3)
+    assert not np.allclose(body.positions, positions)
+    body.restore(saved)
+    np.testing.assert_array_equal(body.positions, positions)
+    np.testing.assert_array_equal(body.base, base)
+    np.testing.assert_array_equal(body.held, held)
+
+
+def test_a_restored_body_moves_on_exactly_as_the_original_did():
+    body = sphere(1)
+    body.deform([1], body.rest[[1]] * 1.05)
+    saved = body.state()
+    body.deform([3], body.rest[[3]] * 0.9)
+    expected = body.positions
+    body.deform([5], body.rest[[5]] * 0.5)
+    body.restore(saved)
+    body.deform([3], body.rest[[3]] * 0.9)
+    np.testing.assert_array_equal(body.positions, expected)
+
+
+def test_one_state_restores_more_than_once_and_is_not_changed_by_the_body():
+    body = sphere(1)
+    body.deform([1], body.rest[[1]] * 1.05)
+    saved = body.state()
+    positions = body.positions
+    for _ in range(2):
+        body.restore(saved)
+        body.deform([2], body.rest[[2]] * 0.5)
+    body.restore(saved)
+    np.testing.assert_array_equal(body.positions, positions)
+
+
+def test_restore_refuses_another_body_s_state_and_other_objects():
+    body = sphere(1)
+    with pytest.raises(ValueError, match="holds 162 elements; this body has 42"):
+        body.restore(sphere(2).state())
+    with pytest.raises(TypeError, match="BodyState"):
+        body.restore(body.positions)
+
+
 def test_positions_is_a_copy_and_rest_is_read_only():
     body = sphere(1)
     body.positions[:] = 99

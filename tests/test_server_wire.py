@@ -3,6 +3,7 @@ protocol. On loopback every browser presents (the lecture tests cover followers)
 
 from __future__ import annotations
 
+import socket
 import time
 
 import numpy as np
@@ -126,7 +127,8 @@ def test_visibility_hides_a_group_and_a_lobe_for_everyone(app_factory, clients):
     assert client.wait_until(lambda: client.nodes[("", RIB)]["visible"] is False, 30.0)
     client.set_value(client.find_gui("Left upper lobe").uuid, False)
     assert client.wait_until(lambda: client.nodes[("", LUNG_LOBE)]["visible"] is False, 30.0)
-    assert client.node(LUNG_LOBE)["visible"] is False  # the presenter's own tier too
+    # The presenter's own tier too (its stream task sends it on its own schedule).
+    assert client.wait_until(lambda: client.node(LUNG_LOBE)["visible"] is False, 30.0)
     client.trigger(client.find_command("Show / hide ribs"))
     assert client.wait_until(lambda: client.nodes[("", RIB)]["visible"] is True, 30.0)
 
@@ -216,6 +218,16 @@ def test_slow_and_stalled_clients_do_not_slow_the_simulation_or_others(app_facto
     # and the fast client keeps receiving. (How fast is the stream benchmark's business, not a test's.)
     assert eventually(lambda: app.sim.stats().steps - steps >= 60, 30.0)
     assert fast.wait_until(lambda: fast.node_updates[LUNG_LOBE]["vertices"] - before >= 20, 30.0)
+
+
+def test_a_client_with_a_small_receive_buffer_connects_through_it_and_streams(app_factory, clients):
+    app = app_factory()
+    client = clients(app, receive_buffer=16384)
+    sock = client._socket.transport.get_extra_info("socket")
+    # Linux doubles the requested size for its bookkeeping; the default would be far larger.
+    assert sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) <= 2 * 16384
+    before = client.update_count(LUNG_LOBE, "vertices")
+    assert client.wait_until(lambda: client.node_updates[LUNG_LOBE]["vertices"] - before >= 5, 30.0)
 
 
 @pytest.mark.parametrize("detail", ["coarse", "full"])
