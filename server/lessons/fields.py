@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import datetime
 import math
+import re
+import unicodedata
 from collections.abc import Callable, Iterable
 
 from . import vocabulary
 from .model import Point
 
-__all__ = ["POINT_LIMIT_M", "Reporter", "Table", "check_name", "describe", "join_key"]
+__all__ = ["POINT_LIMIT_M", "Reporter", "Table", "check_name", "describe", "join_key", "key_name"]
 
 Reporter = Callable[[str, str], None]
 """report(key_path, message)"""
@@ -23,8 +25,27 @@ Reporter = Callable[[str, str], None]
 POINT_LIMIT_M = 2.0
 
 
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def key_name(name: str) -> str:
+    """A key as TOML writes it: bare when it can be, else quoted with its control characters escaped, so
+    a key holding a line break cannot split a problem over two lines (one problem per line is promised)."""
+    if _BARE_KEY.fullmatch(name):
+        return name
+    escaped = []
+    for char in name:
+        if char in '"\\':
+            escaped.append("\\" + char)
+        elif unicodedata.category(char) in ("Cc", "Cf", "Cs", "Co", "Cn", "Zl", "Zp"):
+            escaped.append(f"\\u{ord(char):04X}" if ord(char) <= 0xFFFF else f"\\U{ord(char):08X}")
+        else:
+            escaped.append(char)
+    return '"' + "".join(escaped) + '"'
+
+
 def join_key(path: str, name: str) -> str:
-    return f"{path}.{name}" if path else name
+    return f"{path}.{key_name(name)}" if path else key_name(name)
 
 
 def describe(value: object) -> str:

@@ -120,9 +120,10 @@ def _parse_steps(value: object, source: str, report, problems: list[Problem]) ->
 
 
 def _title_for_messages(data: dict) -> str | None:
-    """The step's title as written, even one too long or malformed to keep, so messages can name it."""
+    """The step's title as written, even one too long or malformed to keep, so messages can name it (on one
+    line: a title spanning lines is itself a problem, and its message must not span them too)."""
     title = data.get("title")
-    return title.strip() if isinstance(title, str) and title.strip() else None
+    return " ".join(title.split()) if isinstance(title, str) and title.strip() else None
 
 
 def _parse_step(number: int, data: dict, source: str, problems: list[Problem]) -> Step:

@@ -9,7 +9,7 @@ from types import MappingProxyType
 
 from . import vocabulary
 from .easing import EASINGS
-from .fields import POINT_LIMIT_M, Reporter, Table, check_name, describe, is_number
+from .fields import POINT_LIMIT_M, Reporter, Table, check_name, describe, is_number, join_key
 from .markdown import markdown_problems
 from .model import (
     QUIZ_KINDS,
@@ -209,7 +209,7 @@ def parse_breathing(data: dict, report: Reporter) -> Breathing:
     table = t.table("params")
     for key, value in (table or {}).items():
         if isinstance(value, (list, dict)) or not (isinstance(value, str) or is_number(value)):
-            report(f"breathing.params.{key}", f"expected a number or a string, got {describe(value)}")
+            report(join_key("breathing.params", key), f"expected a number or a string, got {describe(value)}")
         else:
             params[key] = value
     if t.has("pattern") and pattern is None:

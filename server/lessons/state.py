@@ -15,7 +15,7 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING
 
 from . import vocabulary
-from .fields import Reporter
+from .fields import Reporter, join_key
 from .model import Step, Target
 
 if TYPE_CHECKING:
@@ -286,7 +286,7 @@ class _Resolver:
         specs = vocabulary.pattern_specs(pattern)
         valid = True
         for name in change.params:
-            key = f"breathing.params.{name}"
+            key = join_key("breathing.params", name)
             if name not in specs:
                 hint = vocabulary.suggestion(name, specs, list_up_to=0) or "; allowed: " + ", ".join(specs)
                 report(key, f"unknown parameter of the {pattern} pattern{hint}")
