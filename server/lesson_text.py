@@ -135,6 +135,8 @@ def numbers_text(keys: tuple[str, ...], readouts: dict) -> str:
         value = readouts.get(key)
         if value is None:
             shown = "—"
+        elif isinstance(value, (tuple, list)):  # e.g. "faults": the organs held after a numerical failure
+            shown = escape_markdown(", ".join(str(item) for item in value) or "none")
         elif decimals is None or isinstance(value, str):
             shown = escape_markdown(value)
         else:

@@ -55,3 +55,8 @@ def test_scores_and_review_times():
     assert review_seconds(CLICK) == MIN_REVIEW_S
     long = Quiz("click", "q", ("heart",), " ".join(["word"] * 90))
     assert review_seconds(long) == 30.0  # 90 words at 180 a minute
+
+
+def test_a_list_readout_such_as_the_held_organs_is_shown_as_names():
+    assert numbers_text(("faults",), {"faults": ("lungs",)}) == "- Faults: lungs"
+    assert numbers_text(("faults",), {"faults": ()}) == "- Faults: none"
