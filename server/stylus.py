@@ -38,6 +38,7 @@ from anatomy.thorax import DENTABLE_IDS
 
 from .haptics import MAX_SLOTS, HapticLoop, SurfaceSet, positions_from_frame
 from .haptics.grid import first_hit
+from .haptics.surfaces import rotation_from_wxyz
 from .text import escape_markdown
 
 __all__ = ["DEPTH_RANGE_MM", "STYLUS_MODIFIER", "StylusDesk", "StylusService", "StylusView", "camera_ray",
@@ -67,20 +68,15 @@ ARROW_M_PER_N = 0.02
 STATS_WINDOW_S = 2.0
 #: The slot kept for a lesson's scripted touch.
 LESSON_SLOT = MAX_SLOTS - 1
+#: With no stroke in progress the surfaces follow every this many frames (10 Hz at 60 Hz).
+IDLE_FEED_EVERY = 6
 _RAY_LENGTH_M = 5.0
 
 
 def camera_ray(position, wxyz, fov_rad: float, aspect: float, screen_pos) -> tuple[np.ndarray, np.ndarray]:
     """(origin, unit direction) of the ray through ``screen_pos`` (OpenCV-normalised: (0, 0) top left,
     (1, 1) bottom right) from a viser camera (+Z forward, +Y down in its frame)."""
-    w, x, y, z = (float(v) for v in wxyz)
-    rotation = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    rotation = rotation_from_wxyz(wxyz)
     focal = 0.5 / math.tan(fov_rad / 2.0)
     u, v = float(screen_pos[0]), float(screen_pos[1])
     direction = rotation @ np.array([(u - 0.5) * aspect / focal, (v - 0.5) / focal, 1.0])
@@ -201,12 +197,19 @@ class StylusDesk:
     # --- surfaces ----------------------------------------------------------------------------
 
     def _feed(self) -> None:
-        seq = -1
+        seq = fed = -1
         while not self._stop.is_set():
             frame = self.sim.bus.wait_newer(seq, 0.2)
             if frame is None:
                 continue
             seq = frame.seq
+            with self._lock:
+                idle = not self._strokes
+            # Re-posing about a hundred organs costs the server process milliseconds a frame; with no
+            # stroke the surfaces only serve the next pick, which a few frames' lag does not move.
+            if idle and fed >= 0 and seq - fed < IDLE_FEED_EVERY:
+                continue
+            fed = seq
             try:
                 self.feed(frame)
             except Exception:  # one bad frame must not stop the stylus for the lecture

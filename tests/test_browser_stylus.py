@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from server.haptics.surfaces import rotation_from_wxyz
 from server.view_state import CHEST_WALL_GROUPS
 from tests.server_support import eventually
 from tests.test_browser import ARTIFACTS, browser_page  # noqa: F401 - the fixture
@@ -18,14 +19,7 @@ pytestmark = pytest.mark.browser
 
 def _screen_point(camera, point) -> tuple[float, float]:
     """Where ``point`` appears on a viser camera's image, OpenCV-normalised (inverse of stylus.camera_ray)."""
-    w, x, y, z = (float(v) for v in camera.wxyz)
-    rotation = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    rotation = rotation_from_wxyz(camera.wxyz)
     q = rotation.T @ (np.asarray(point, dtype=float) - np.asarray(camera.position, dtype=float))
     focal = 0.5 / np.tan(camera.fov / 2.0)
     return 0.5 + q[0] / q[2] * focal / camera.aspect, 0.5 + q[1] / q[2] * focal

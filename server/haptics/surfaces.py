@@ -49,6 +49,7 @@ __all__ = [
     "SurfaceSet",
     "TouchableMesh",
     "positions_from_frame",
+    "rotation_from_wxyz",
 ]
 
 SYNC_ACTIVE, SYNC_SEQ, SYNC_DONE, SYNC_ATTACHED = 0, 1, 2, 3
@@ -377,7 +378,8 @@ class SurfaceSet:
         self._block.close()
 
 
-def _rotation_from_wxyz(wxyz: np.ndarray) -> np.ndarray:
+def rotation_from_wxyz(wxyz) -> np.ndarray:
+    """(3, 3) rotation matrix of a quaternion (w, x, y, z); it need not be normalised."""
     w, x, y, z = np.asarray(wxyz, dtype=np.float64) / np.linalg.norm(wxyz)
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -394,7 +396,7 @@ def positions_from_frame(frame, organs: Mapping[str, object], rigid_ids, organ_i
     out = {}
     for i, organ_id in enumerate(rigid_ids):
         if organ_id in wanted:
-            rotation = _rotation_from_wxyz(frame.rigid_wxyz[i])
+            rotation = rotation_from_wxyz(frame.rigid_wxyz[i])
             out[organ_id] = organs[organ_id].vertices @ rotation.T + frame.rigid_position[i]
     for organ_id, vertices in frame.deformed.items():
         if organ_id in wanted:
