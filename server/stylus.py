@@ -170,6 +170,8 @@ class StylusDesk:
         self._lock = threading.Lock()
         self._hidden: frozenset[str] = frozenset()
         self._dents: dict[str, tuple | None] = {}
+        self._pressed: set[str] = set()
+        """Keys the simulation holds a press for (the sender thread's record, read under the lock)."""
         self._dent_wake = threading.Event()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -365,13 +367,16 @@ class StylusDesk:
 
     def _queue_dent(self, key: str, dent) -> None:
         with self._lock:
-            if dent is None and self._dents.get(key, "absent") is None:
+            # A lift matters only for a press sent or still waiting; a presenter's stroke that touches
+            # nothing dentable would otherwise wake the sender every tick for nothing.
+            if dent is None and key not in self._pressed and self._dents.get(key) is None:
+                self._dents.pop(key, None)
                 return
             self._dents[key] = dent
         self._dent_wake.set()
 
     def _send_dents(self) -> None:
-        pressed: set[str] = set()
+        pressed = self._pressed
         period = 1.0 / DENT_RATE_HZ
         while not self._stop.is_set():
             if not self._dent_wake.wait(0.2):
@@ -384,11 +389,13 @@ class StylusDesk:
                     if dent is None:
                         if key in pressed:
                             self.sim.lift(key)
-                            pressed.discard(key)
+                            with self._lock:
+                                pressed.discard(key)
                     else:
                         organ_id, point, displacement = dent
                         self.sim.press(key, organ_id, point, displacement)
-                        pressed.add(key)
+                        with self._lock:
+                            pressed.add(key)
                 except Exception as error:  # noqa: BLE001 - refused or gone: feel the organ, do not dent
                     log.warning("stylus: dent %s not applied: %s", key, error)
             time.sleep(period)
