@@ -123,7 +123,8 @@ def _pressed(mesh: Combined, base: np.ndarray, sponsors: np.ndarray, targets: np
     if locked is not None:
         lockmask[locked] = True
     for press in presses:
-        rows = np.arange(mesh.slice(press.organ_id).start, mesh.slice(press.organ_id).stop)
+        part = mesh.slice(press.organ_id)
+        rows = np.arange(part.start, part.stop)
         distance = np.linalg.norm(base[rows] - press.point, axis=1)
         rows, distance = rows[~lockmask[rows]], distance[~lockmask[rows]]
         depth = float(np.linalg.norm(press.displacement))
