@@ -128,12 +128,17 @@ class Scheduler:
                 self._wake.wait(max(0.0, min(upcoming - now, 0.1)))
                 self._wake.clear()
                 continue
-            for task in sorted(due, key=lambda t: t.next_due):
-                if self._stop.is_set():
-                    return
-                self._drain_jobs()
-                if task.active:
-                    self._run_task(task)
+            self._run_due(due)
+
+    def _run_due(self, due: list[PeriodicTask]) -> None:
+        # Its own frame, so the loop variable does not keep the last task (and, for a browser's
+        # stream, the browser's session) alive while the thread waits for the next one.
+        for task in sorted(due, key=lambda t: t.next_due):
+            if self._stop.is_set():
+                return
+            self._drain_jobs()
+            if task.active:
+                self._run_task(task)
 
     def _drain_jobs(self) -> None:
         while True:

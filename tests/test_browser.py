@@ -13,6 +13,7 @@ import contextlib
 import os
 import shutil
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -165,6 +166,20 @@ def _record_frames(page) -> list:
     return messages
 
 
+def eventually_in(page, predicate, timeout_s: float) -> bool:
+    """``eventually`` for a predicate over what ``page``'s event handlers record.
+
+    Playwright's sync API runs event handlers only while the test is inside one of its calls, so
+    a plain ``time.sleep`` poll would never see a frame that arrives after the last such call.
+    """
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        page.wait_for_timeout(50)
+    return bool(predicate())
+
+
 def _last(messages: list, kind: str, **match):
     found = [
         m for m in list(messages) if m.get("type") == kind and all(m.get(k) == v for k, v in match.items())
@@ -203,10 +218,10 @@ def test_a_lesson_steps_in_lecture_mode_with_a_second_browser_following(app_fact
         )
 
     # Step 1: from the front, lungs hidden; step 2: from the left, lungs shown; step 3: from the right.
-    assert eventually(lambda: follower_sees(False, lambda p: p[1] > 0.3), 60.0)
+    assert eventually_in(follower, lambda: follower_sees(False, lambda p: p[1] > 0.3), 60.0)
     next_step.click()
     follower.get_by_text("step 2 of 5", exact=False).first.wait_for(state="visible")
-    assert eventually(lambda: follower_sees(True, lambda p: p[0] < -0.3), 60.0)
+    assert eventually_in(follower, lambda: follower_sees(True, lambda p: p[0] < -0.3), 60.0)
 
     # The question of step 2, answered by clicking in the follower's page.
     follower.get_by_role("button", name="B", exact=True).click()
@@ -217,6 +232,6 @@ def test_a_lesson_steps_in_lecture_mode_with_a_second_browser_following(app_fact
 
     next_step.click()
     follower.get_by_text("step 3 of 5", exact=False).first.wait_for(state="visible")
-    assert eventually(lambda: follower_sees(True, lambda p: p[0] > 0.3), 60.0)
+    assert eventually_in(follower, lambda: follower_sees(True, lambda p: p[0] > 0.3), 60.0)
     ARTIFACTS.mkdir(exist_ok=True)
     follower.screenshot(path=str(ARTIFACTS / "browser-lesson-follower.png"), timeout=SLOW_MS)

@@ -80,10 +80,17 @@ def _wait_idle(app: RibcageApp) -> None:
     settle(app)
 
 
-def _assert_back_to(app: RibcageApp, baseline: dict[str, int], replay: int) -> None:
+def _grown(app: RibcageApp, baseline: dict[str, int]) -> dict[str, tuple[int, int]]:
     after = _per_client_state(app)
-    grown = {name: (baseline[name], after[name]) for name in baseline if after[name] > baseline[name]}
-    assert not grown, f"per-client state grew (before, after): {grown}"
+    return {name: (baseline[name], after[name]) for name in baseline if after[name] > baseline[name]}
+
+
+def _assert_back_to(app: RibcageApp, baseline: dict[str, int], replay: int) -> None:
+    # viser tears a connection down on its event loop and thread pool after the socket closes, so
+    # the last browser's handle may still be on a frame there for a moment; a leak never returns.
+    assert eventually(lambda: not _grown(app, baseline), 30.0, interval_s=0.5), (
+        f"per-client state grew (before, after): {_grown(app, baseline)}"
+    )
     # The replay buffer holds the latest value per node and property; a leak of one message per
     # client would add hundreds. The margin covers properties first updated during the churn.
     assert _replay_size(app) <= replay * 1.05 + 5, (replay, _replay_size(app))
