@@ -16,9 +16,10 @@ import numpy as np
 from chainmail import RIGID, Body, Material
 
 from .binding import CarrierSpace, SlidingContact, SurfaceBinding
-from .cage import RigidPose
+from .cage import IDENTITY, RigidPose
 from .geometry.meshing import edges_of
 from .geometry.spatial import TriangleIndex
+from .harmonic import HarmonicBlend, RigidGroupBlend
 from .organ import Organ
 
 __all__ = [
@@ -26,7 +27,6 @@ __all__ = [
     "CartilageCoupler",
     "Combined",
     "DiaphragmCoupler",
-    "HarmonicBlend",
     "LungCoupler",
     "Press",
     "SheetSkins",
@@ -313,19 +313,17 @@ class DiaphragmCoupler:
         self.tendon = tendon
         self._deform = PressedDeform(self.body, self.mesh, material, locked=tendon)
         self.sponsors = np.concatenate([tendon] + [g[1] for g in self.groups])
-        # The breathing carrier (the base ChainMail measures from): the tendon's motion fades out across the
-        # muscle to the margin's, so the flattening of the domes is not read as shear, and ChainMail handles
-        # what departs from it (a pressing stylus, attachment mismatch).
-        rim = np.concatenate([g[1] for g in self.groups])
-        edges = edges_of(np.asarray(organ.faces, dtype=np.int64))
-        # Each muscle vertex shares the margin motion of its nearest attachment along the muscle.
-        _, nearest_rim = _graph_distance(organ.vertices, edges, rim)
-        rim_row = np.full(len(organ.vertices), -1, dtype=np.int64)
-        rim_row[rim] = np.arange(len(rim))
-        self.nearest_rim_row = rim_row[nearest_rim]
-        # Harmonic weights (1 on the tendon, 0 on the rim): the smoothest fade, so the muscle bends evenly
-        # instead of folding where the tendon comes close to its attachment (behind the xiphoid).
-        self.tendon_weight = _harmonic_weight(self.body.links, len(organ.vertices), tendon, rim)
+        # The breathing carrier (the base ChainMail measures from): the harmonic field of the sponsors'
+        # motion (the tendon's, the margin's), so the flattening of the domes is not read as shear and the
+        # muscle bends evenly instead of folding where the tendon comes close to its attachment (behind
+        # the xiphoid); ChainMail handles what departs from it (a pressing stylus, attachment mismatch).
+        rigid = [(carrier, indices) for carrier, indices, follower in self.groups if follower is None]
+        loose = [indices for _, indices, follower in self.groups if follower is not None]
+        self.rigid_carriers = [carrier for carrier, _ in rigid]
+        self.loose = np.concatenate(loose) if loose else np.zeros(0, dtype=np.int64)
+        self.free = np.setdiff1d(np.arange(len(organ.vertices)), self.sponsors)
+        self.blend = RigidGroupBlend.solve(organ.vertices, organ.faces, self.free,
+                                           [tendon] + [indices for _, indices in rigid], self.loose)
         self.apex = {"left": np.asarray(organ.landmarks["dome_left_apex"], dtype=float),
                      "right": np.asarray(organ.landmarks["dome_right_apex"], dtype=float)}
         self.centre = np.asarray(organ.vertices[tendon], dtype=float).mean(axis=0)
@@ -355,18 +353,19 @@ class DiaphragmCoupler:
     def step(self, tendon: RigidPose, poses: Mapping[str, RigidPose], deformable: Mapping[str, np.ndarray],
              presses=()):
         rest = self.organ.vertices
-        rim_targets = []
+        rim_targets, loose_motion = [], []
         for carrier, indices, follower in self.groups:
             if follower is None:
-                pose = poses.get(carrier)
-                rim_targets.append(rest[indices] if pose is None else pose.apply(rest[indices]))
+                rim_targets.append(poses.get(carrier, IDENTITY).apply(rest[indices]))
             else:
                 rim_targets.append(follower.follow(deformable[carrier]))
-        rim_targets = np.vstack(rim_targets)
-        rim_rest = rest[self.sponsors[len(self.tendon):]]
-        w = self.tendon_weight[:, None]
-        base = rest + w * (tendon.apply(rest) - rest) + (1.0 - w) * (rim_targets - rim_rest)[self.nearest_rim_row]
-        targets = np.vstack([tendon.apply(rest[self.tendon]), rim_targets])
+                loose_motion.append(rim_targets[-1] - rest[indices])
+        targets = np.vstack([tendon.apply(rest[self.tendon])] + rim_targets)
+        group_poses = [tendon] + [poses.get(carrier, IDENTITY) for carrier in self.rigid_carriers]
+        base = rest.copy()
+        base[self.free] += self.blend.motion(group_poses, np.vstack(loose_motion) if loose_motion else
+                                             np.zeros((0, 3)))
+        base[self.sponsors] = targets
         self.base = base
         self.last_result = self._deform(self.sponsors, targets, base, presses)
         _relax(self.body, base, pressed=bool(presses))
@@ -436,7 +435,8 @@ class LungCoupler:
         # depends on the path taken to it and the relaxation pulls any dent back toward it.
         free = np.setdiff1d(np.arange(len(rest)), self.sponsors)
         self.free = free
-        self.blend = HarmonicBlend.solve(rest, self.mesh.faces, free, self.sponsors, self.mesh)
+        self.blend = HarmonicBlend.solve(rest, self.mesh.faces, free, self.sponsors,
+                                        [self.mesh.slice(i) for i in self.mesh.ids])
         self.base = rest
         self._deform = PressedDeform(self.body, self.mesh, material)
         self.last_result = None
@@ -468,68 +468,6 @@ def _within(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, distanc
     return (face >= 0) & (distance <= distance_m)
 
 
-@dataclass(frozen=True)
-class HarmonicBlend:
-    """Free vertices carried by the harmonic interpolation of their organ's sponsors' motion.
-
-    Each free vertex moves by the weighted mean of the motion of the sponsors bordering the free region,
-    with the weights of the graph Laplace equation (edge weights 1 / rest length): the smoothest field
-    that meets the sponsors, so a free region squeezed between carriers that part or close (the face on
-    the heart between the rising dome and the wall) shares the squeeze over its whole extent instead of
-    folding where the nearest sponsors change. Solved once at rest, per organ, as dense weights on the
-    bordering sponsors only (a few hundred), so a frame costs one small matrix product per lung."""
-
-    free_rows: tuple[np.ndarray, ...]
-    """Per organ: rows into the free set."""
-    sponsor_rows: tuple[np.ndarray, ...]
-    """Per organ: rows into the sponsor set of the sponsors bordering the free region."""
-    weights: tuple[np.ndarray, ...]
-    """Per organ: (free, bordering) weights; each row sums to 1."""
-
-    @staticmethod
-    def solve(rest: np.ndarray, faces: np.ndarray, free: np.ndarray, sponsors: np.ndarray,
-              mesh: Combined) -> HarmonicBlend:
-        edges = edges_of(faces)
-        conductance = 1.0 / np.maximum(np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1), 1e-9)
-        a = np.concatenate([edges[:, 0], edges[:, 1]])
-        b = np.concatenate([edges[:, 1], edges[:, 0]])
-        g = np.concatenate([conductance, conductance])
-        degree = np.bincount(a, weights=g, minlength=len(rest))
-        sponsor_row = np.full(len(rest), -1, dtype=np.int64)
-        sponsor_row[sponsors] = np.arange(len(sponsors))
-        free_rows, sponsor_rows, weights = [], [], []
-        for organ_id in mesh.ids:
-            part = mesh.slice(organ_id)
-            here = np.flatnonzero((free >= part.start) & (free < part.stop))
-            local = np.full(len(rest), -1, dtype=np.int64)
-            local[free[here]] = np.arange(len(here))
-            inner = (local[a] >= 0) & (local[b] >= 0)
-            laplacian = np.zeros((len(here), len(here)))
-            laplacian[np.arange(len(here)), np.arange(len(here))] = degree[free[here]]
-            np.add.at(laplacian, (local[a[inner]], local[b[inner]]), -g[inner])
-            border = (local[a] >= 0) & (sponsor_row[b] >= 0)
-            bordering = np.unique(b[border])
-            column = np.full(len(rest), -1, dtype=np.int64)
-            column[bordering] = np.arange(len(bordering))
-            coupling = np.zeros((len(here), len(bordering)))
-            np.add.at(coupling, (local[a[border]], column[b[border]]), g[border])
-            free_rows.append(here)
-            sponsor_rows.append(sponsor_row[bordering])
-            weights.append(np.linalg.solve(laplacian, coupling))
-        return HarmonicBlend(tuple(free_rows), tuple(sponsor_rows), tuple(weights))
-
-    def motion(self, sponsor_motion: np.ndarray, n_free: int) -> np.ndarray:
-        """(n_free, 3) motion of the free vertices given the sponsors' motion (k, 3)."""
-        out = np.zeros((n_free, 3))
-        for rows, bordering, weights in zip(self.free_rows, self.sponsor_rows, self.weights):
-            moved = sponsor_motion[bordering]
-            # Three matrix-vector products beat one (F, B) @ (B, 3) product: BLAS handles a 3-column
-            # right-hand side poorly (measured about 2x).
-            for axis in range(3):
-                out[rows, axis] = weights @ np.ascontiguousarray(moved[:, axis])
-        return out
-
-
 def _rotation_x(angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
@@ -539,59 +477,3 @@ def _rotation_y(angle: float) -> np.ndarray:
     # Positive turns carry +X toward -Z (the subject's right side down).
     c, s = np.cos(angle), np.sin(angle)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def _harmonic_weight(links: np.ndarray, n: int, ones: np.ndarray, zeros: np.ndarray, sweeps: int = 4000,
-                     tolerance: float = 1e-6) -> np.ndarray:
-    """Solve the graph Laplace equation with w = 1 on ``ones`` and w = 0 on ``zeros`` (Jacobi, vectorised);
-    ``links`` (L, 2) holds every link in both directions."""
-    w = np.zeros(n)
-    w[ones] = 1.0
-    fixed = np.zeros(n, dtype=bool)
-    fixed[ones] = True
-    fixed[zeros] = True
-    rows, neighbours = links[:, 0], links[:, 1]
-    degree = np.bincount(rows, minlength=n).astype(float)
-    has_neighbours = degree > 0
-    for _ in range(sweeps):
-        mean = np.bincount(rows, weights=w[neighbours], minlength=n)
-        mean[has_neighbours] /= degree[has_neighbours]
-        update = np.where(fixed | ~has_neighbours, w, mean)
-        if np.abs(update - w).max() < tolerance:
-            w = update
-            break
-        w = update
-    return w
-
-
-def _graph_distance(vertices: np.ndarray, edges: np.ndarray, sources: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Shortest edge-path length from every vertex to the nearest of ``sources``, and which source that is."""
-    import heapq
-
-    n = len(vertices)
-    lengths = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
-    neighbours: list[list[tuple[int, float]]] = [[] for _ in range(n)]
-    for (a, b), length in zip(edges.tolist(), lengths.tolist()):
-        neighbours[a].append((b, length))
-        neighbours[b].append((a, length))
-    distance = np.full(n, np.inf)
-    owner = np.full(n, -1, dtype=np.int64)
-    heap = []
-    for s in np.asarray(sources).tolist():
-        distance[s] = 0.0
-        owner[s] = s
-        heap.append((0.0, s))
-    heapq.heapify(heap)
-    while heap:
-        d, i = heapq.heappop(heap)
-        if d > distance[i]:
-            continue
-        for j, length in neighbours[i]:
-            if d + length < distance[j]:
-                distance[j] = d + length
-                owner[j] = owner[i]
-                heapq.heappush(heap, (d + length, j))
-    unreached = ~np.isfinite(distance)
-    distance[unreached] = distance[~unreached].max() if (~unreached).any() else 0.0
-    owner[unreached] = np.asarray(sources)[0]
-    return distance, owner

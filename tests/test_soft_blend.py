@@ -1,12 +1,16 @@
-"""The lungs' harmonic carrier for free vertices: weights, the maximum principle, exact translations."""
+"""The harmonic carriers for free vertices: weights, the maximum principle, exact translations, the
+rigid-group form against dense weights, and the solve's refusals."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import trimesh
 
 from anatomy.organ import Organ
-from anatomy.soft import Combined, HarmonicBlend
+from anatomy.cage import RigidPose
+from anatomy.harmonic import HarmonicBlend, RigidGroupBlend, harmonic_solve
+from anatomy.soft import Combined
 
 
 def _two_spheres():
@@ -25,7 +29,7 @@ def _blend(mesh):
     height = rest[:, 2]
     sponsors = np.flatnonzero(np.abs(height) > 0.02)
     free = np.setdiff1d(np.arange(len(rest)), sponsors)
-    return HarmonicBlend.solve(rest, mesh.faces, free, sponsors, mesh), free, sponsors
+    return HarmonicBlend.solve(rest, mesh.faces, free, sponsors, [mesh.slice(i) for i in mesh.ids]), free, sponsors
 
 
 def test_weights_are_a_partition_of_unity_within_each_organ():
@@ -55,3 +59,87 @@ def test_free_motion_stays_between_the_sponsors_motions():
     moved = blend.motion(motion, len(free))
     assert (moved.min(axis=0) >= motion.min(axis=0) - 1e-12).all()
     assert (moved.max(axis=0) <= motion.max(axis=0) + 1e-12).all()
+
+
+# --- the sparse solve and the rigid-group form --------------------------------------------------
+
+
+def _sheet(n: int = 12):
+    """A flat square grid, free inside, with its border split into a left and a right rigid group."""
+    xs = np.linspace(0.0, 0.1, n)
+    rest = np.array([(x, y, 0.0) for y in xs for x in xs])
+    faces = np.array([f for j in range(n - 1) for i in range(n - 1)
+                      for f in ((j * n + i, j * n + i + 1, (j + 1) * n + i),
+                                (j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i))])
+    col, row = np.arange(len(rest)) % n, np.arange(len(rest)) // n
+    border = (col == 0) | (col == n - 1) | (row == 0) | (row == n - 1)
+    left = np.flatnonzero(border & (col < n // 2))
+    right = np.flatnonzero(border & (col >= n // 2))
+    free = np.flatnonzero(~border)
+    return rest, faces, free, left, right
+
+
+def _turn(angle: float, shift) -> RigidPose:
+    c, s = np.cos(angle), np.sin(angle)
+    return RigidPose(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]), np.asarray(shift, dtype=float))
+
+
+def test_the_rigid_group_form_equals_dense_weights_on_the_sponsors_motion():
+    rest, faces, free, left, right = _sheet()
+    loose = right[:5]
+    right = right[5:]
+    blend = RigidGroupBlend.solve(rest, faces, free, [left, right], loose)
+    poses = [_turn(0.2, [0.01, 0.0, 0.003]), _turn(-0.1, [0.0, -0.02, 0.0])]
+    loose_motion = np.random.default_rng(5).normal(scale=0.004, size=(len(loose), 3))
+    sponsors = np.concatenate([left, right, loose])
+    motion = np.vstack([poses[0].apply(rest[left]) - rest[left], poses[1].apply(rest[right]) - rest[right],
+                        loose_motion])
+    dense = harmonic_solve(rest, faces, free, sponsors, np.eye(len(sponsors))) @ motion
+    np.testing.assert_allclose(blend.motion(poses, loose_motion), dense, atol=1e-12)
+
+
+def test_the_solve_meets_its_boundary_values_and_the_discrete_laplace_equation():
+    rest, faces, free, left, right = _sheet()
+    fixed = np.concatenate([left, right])
+    values = np.column_stack([np.sin(40.0 * rest[fixed, 0]), rest[fixed, 1]])
+    solved = harmonic_solve(rest, faces, free, fixed, values)
+    field = np.zeros((len(rest), 2))
+    field[fixed], field[free] = values, solved
+    # Each free value is the conductance-weighted mean of its neighbours'.
+    from anatomy.geometry.meshing import edges_of
+    edges = edges_of(faces)
+    g = 1.0 / np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
+    total, weight = np.zeros_like(field), np.zeros(len(rest))
+    for a, b in ((0, 1), (1, 0)):
+        np.add.at(total, edges[:, a], g[:, None] * field[edges[:, b]])
+        np.add.at(weight, edges[:, a], g)
+    np.testing.assert_allclose(field[free], total[free] / weight[free, None], atol=1e-12)
+
+
+def test_bad_harmonic_systems_are_refused_with_the_reason():
+    rest, faces, free, left, right = _sheet()
+    fixed = np.concatenate([left, right])
+    with pytest.raises(ValueError, match=r"values: expected shape \(44, k\)"):
+        harmonic_solve(rest, faces, free, fixed, np.zeros(len(fixed)))
+    with pytest.raises(ValueError, match="overlap"):
+        harmonic_solve(rest, faces, np.append(free, fixed[0]), fixed, np.zeros((len(fixed), 1)))
+    middle_of_right_edge = 6 * 12 + 11
+    with pytest.raises(ValueError, match=f"vertex {middle_of_right_edge} borders the free region but is neither"):
+        harmonic_solve(rest, faces, free, fixed[fixed != middle_of_right_edge], np.zeros((len(fixed) - 1, 1)))
+    with pytest.raises(ValueError, match="a sponsor is in two groups"):
+        RigidGroupBlend.solve(rest, faces, free, [left, left[:2]], np.zeros(0, dtype=np.int64))
+    with pytest.raises(ValueError, match="poses: expected 2, got 1"):
+        RigidGroupBlend.solve(rest, faces, free, [left, right], np.zeros(0, dtype=np.int64)).motion(
+            [_turn(0.0, [0, 0, 0])], np.zeros((0, 3)))
+
+
+def test_a_free_island_is_an_error_not_a_silent_zero():
+    rest, faces, free, left, right = _sheet()
+    # A second copy of the sheet, all free: nothing drives it.
+    island = np.arange(len(rest), 2 * len(rest))
+    both_rest = np.vstack([rest, rest + (1.0, 0.0, 0.0)])
+    both_faces = np.vstack([faces, faces + len(rest)])
+    fixed = np.concatenate([left, right])
+    with pytest.raises(ValueError, match=r"144 free vertices \(first: vertex 144\) are joined to no sponsor"):
+        harmonic_solve(both_rest, both_faces, np.concatenate([free, island]), fixed, np.zeros((len(fixed), 1)))
+

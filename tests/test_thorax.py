@@ -160,9 +160,10 @@ def test_the_fold_detector_sees_a_fold_and_passes_a_bend():
     assert set(inverted_faces(grid, folded, faces).tolist()) == {8, 9}
 
 
-# Quiet breathing spans about f = 0 to 0.14 and a normal expiration reaches below FRC. From f = 0.15 on
-# a few faces fold at the lungs' costophrenic recess, and deep breaths fold the diaphragm (issue 3).
-@pytest.mark.parametrize("fraction", [-0.1, 0.0, 0.05, 0.1])
+# Quiet breathing spans about f = 0 to 0.14 and a normal expiration reaches below FRC. Past f = 0.15 (and
+# below f = -0.1) a few faces still fold in the strip of lung between the rising wall and the falling
+# dome at the costophrenic recess (issue 3); the diaphragm holds through f = 0.3.
+@pytest.mark.parametrize("fraction", [-0.1, 0.0, 0.05, 0.1, 0.15])
 def test_soft_organs_stay_closed_and_uninverted(thorax, fraction):
     thorax.set_inspiration(fraction)
     for organ_id in thorax.deformable_ids:
@@ -173,6 +174,15 @@ def test_soft_organs_stay_closed_and_uninverted(thorax, fraction):
         assert not len(flipped), f"{organ_id}: {len(flipped)} triangles inverted at f={fraction}"
         if organ.closed:
             assert signed_volume(now, organ.faces) > 0
+    thorax.set_pattern("quiet")
+
+
+@pytest.mark.parametrize("fraction", [0.2, 0.3])
+def test_the_diaphragm_bends_without_folding_into_a_deep_breath(thorax, fraction):
+    thorax.set_inspiration(fraction)
+    organ = thorax.organs["diaphragm"]
+    flipped = inverted_faces(organ.vertices, thorax.positions("diaphragm"), organ.faces)
+    assert not len(flipped), f"{len(flipped)} diaphragm triangles inverted at f={fraction}"
     thorax.set_pattern("quiet")
 
 

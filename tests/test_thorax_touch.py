@@ -124,14 +124,16 @@ def test_a_press_is_given_in_the_displayed_space(thorax):
     thorax.exaggeration = 3.0
     shown = thorax.touch_surfaces(["lung_R"])["lung_R"]
     vertex = outermost(thorax, "lung_R", (1.0, 0.0, 0.0))
-    thorax.press("lung_R", shown[vertex], (-0.009, 0.0, 0.0))
+    # Shallow enough for the tissue at the recess to take in full (a deeper press yields, tested above).
+    thorax.press("lung_R", shown[vertex], (-0.006, 0.0, 0.0))
     for _ in range(10):
         thorax.advance(0.0)
+    assert thorax.lungs._deform.shares == {"stylus": 1.0}
     displayed_dent = thorax.display_positions("lung_R")[vertex] - shown[vertex]
-    np.testing.assert_allclose(displayed_dent, (-0.009, 0.0, 0.0), atol=2e-5)
+    np.testing.assert_allclose(displayed_dent, (-0.006, 0.0, 0.0), atol=2e-5)
     # In the model the dent is a third as deep, as every other motion is.
     model_dent = thorax.positions("lung_R")[vertex] - thorax.lungs.base[thorax.lungs.mesh.slice("lung_R")][vertex]
-    np.testing.assert_allclose(model_dent, (-0.003, 0.0, 0.0), atol=1e-5)
+    np.testing.assert_allclose(model_dent, (-0.002, 0.0, 0.0), atol=1e-5)
 
 
 def test_a_dent_deeper_than_the_limit_is_cut(thorax):

@@ -1,0 +1,204 @@
+"""Harmonic carriers: free vertices moved by the smoothest field that meets their sponsors' motion.
+
+Between the vertices a coupler drives (sponsors) lie vertices nothing drives. Each is moved by the
+solution of the graph Laplace equation over the mesh (edge weights 1 / rest length) with the sponsors'
+motion as boundary values: the smoothest field that meets them, with no overshoot (the discrete
+maximum principle), so a region squeezed between carriers that part or close shares the squeeze over
+its whole extent instead of folding where the nearest sponsor changes.
+
+The equation is linear, so it is solved once at rest for weights and a frame costs small matrix
+products. Two forms:
+
+- :class:`HarmonicBlend` keeps dense weights on the sponsors bordering the free region, for sponsors
+  that move independently (the lungs' bindings on the chest wall and the dome).
+- :class:`RigidGroupBlend` serves sponsors that come in rigid groups (the diaphragm's tendon, its
+  attachments on ribs, xiphoid and spine): a group's motion is affine in the rest position, so its
+  whole contribution to a free vertex folds into four numbers, and a frame costs a product with the
+  groups' poses. Sponsors on deforming carriers (the cartilages) keep dense weights.
+
+The sparse solve is SciPy's SuperLU factorisation: a few tens of milliseconds for the diaphragm's
+4500 free vertices, where a dense solve takes seconds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.linalg import splu
+
+from .cage import RigidPose
+from .geometry.meshing import edges_of
+
+__all__ = ["HarmonicBlend", "RigidGroupBlend", "harmonic_solve"]
+
+
+def harmonic_solve(rest: np.ndarray, faces: np.ndarray, free: np.ndarray, fixed: np.ndarray,
+                   values: np.ndarray) -> np.ndarray:
+    """(len(free), k) harmonic values at ``free`` given ``values`` (len(fixed), k) at ``fixed``.
+
+    ``free`` and ``fixed`` are disjoint vertex indices. A free vertex joined to no fixed vertex through
+    free ones (an island) has no defined value; it is an error, not a silent zero."""
+    rest = np.asarray(rest, dtype=float)
+    free = np.asarray(free, dtype=np.int64)
+    fixed = np.asarray(fixed, dtype=np.int64)
+    values = np.asarray(values, dtype=float)
+    if values.ndim != 2 or len(values) != len(fixed):
+        raise ValueError(f"values: expected shape ({len(fixed)}, k), got {values.shape}")
+    if np.intersect1d(free, fixed).size:
+        raise ValueError("free and fixed vertices overlap")
+    edges = edges_of(np.asarray(faces, dtype=np.int64))
+    conductance = 1.0 / np.maximum(np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1), 1e-9)
+    a = np.concatenate([edges[:, 0], edges[:, 1]])
+    b = np.concatenate([edges[:, 1], edges[:, 0]])
+    g = np.concatenate([conductance, conductance])
+    local = np.full(len(rest), -1, dtype=np.int64)
+    local[free] = np.arange(len(free))
+    fixed_row = np.full(len(rest), -1, dtype=np.int64)
+    fixed_row[fixed] = np.arange(len(fixed))
+    from_free = local[a] >= 0
+    stray = from_free & (local[b] < 0) & (fixed_row[b] < 0)
+    if stray.any():
+        raise ValueError(f"vertex {int(b[stray][0])} borders the free region but is neither free nor fixed")
+    degree = np.bincount(local[a[from_free]], weights=g[from_free], minlength=len(free))
+    inner = from_free & (local[b] >= 0)
+    rows = np.concatenate([np.arange(len(free)), local[a[inner]]])
+    cols = np.concatenate([np.arange(len(free)), local[b[inner]]])
+    data = np.concatenate([degree, -g[inner]])
+    laplacian = coo_matrix((data, (rows, cols)), shape=(len(free), len(free))).tocsc()
+    border = from_free & (fixed_row[b] >= 0)
+    right = np.zeros((len(free), values.shape[1]))
+    np.add.at(right, local[a[border]], g[border, None] * values[fixed_row[b[border]]])
+    grounded = np.zeros(len(free), dtype=bool)
+    grounded[local[a[border]]] = True
+    _check_grounded(free, local, a, b, inner, grounded)
+    return splu(laplacian).solve(right)
+
+
+def _check_grounded(free, local, a, b, inner, grounded) -> None:
+    """Every free vertex must reach a fixed one through free vertices, or its value is undefined."""
+    reached = grounded.copy()
+    frontier = reached.copy()
+    src, dst = local[a[inner]], local[b[inner]]
+    while frontier.any():
+        step = np.zeros(len(free), dtype=bool)
+        step[dst[frontier[src]]] = True
+        frontier = step & ~reached
+        reached |= step
+    if not reached.all():
+        raise ValueError(f"{int((~reached).sum())} free vertices (first: vertex {int(free[~reached][0])}) are "
+                         f"joined to no sponsor")
+
+
+@dataclass(frozen=True)
+class HarmonicBlend:
+    """Free vertices carried by the harmonic interpolation of their organ's sponsors' motion.
+
+    Each free vertex moves by the weighted mean of the motion of the sponsors bordering the free region.
+    Solved once at rest, per organ of a combined mesh, as dense weights on the bordering sponsors only
+    (a few hundred), so a frame costs one small matrix product per organ."""
+
+    free_rows: tuple[np.ndarray, ...]
+    """Per organ: rows into the free set."""
+    sponsor_rows: tuple[np.ndarray, ...]
+    """Per organ: rows into the sponsor set of the sponsors bordering the free region."""
+    weights: tuple[np.ndarray, ...]
+    """Per organ: (free, bordering) weights; each row sums to 1."""
+
+    @staticmethod
+    def solve(rest: np.ndarray, faces: np.ndarray, free: np.ndarray, sponsors: np.ndarray,
+              parts: Sequence[slice]) -> HarmonicBlend:
+        """``parts``: each organ's slice of the vertex rows (no edge crosses from one to another)."""
+        bordering_all = _bordering(faces, free, sponsors)
+        sponsor_row = np.full(len(rest), -1, dtype=np.int64)
+        sponsor_row[sponsors] = np.arange(len(sponsors))
+        free_rows, sponsor_rows, weights = [], [], []
+        for part in parts:
+            here = np.flatnonzero((free >= part.start) & (free < part.stop))
+            bordering = bordering_all[(bordering_all >= part.start) & (bordering_all < part.stop)]
+            free_rows.append(here)
+            sponsor_rows.append(sponsor_row[bordering])
+            identity = np.eye(len(bordering))
+            weights.append(np.ascontiguousarray(harmonic_solve(rest, faces, free[here], bordering, identity)))
+        return HarmonicBlend(tuple(free_rows), tuple(sponsor_rows), tuple(weights))
+
+    def motion(self, sponsor_motion: np.ndarray, n_free: int) -> np.ndarray:
+        """(n_free, 3) motion of the free vertices given the sponsors' motion (k, 3)."""
+        out = np.zeros((n_free, 3))
+        for rows, bordering, weights in zip(self.free_rows, self.sponsor_rows, self.weights):
+            out[rows] = _weighted(weights, sponsor_motion[bordering])
+        return out
+
+
+def _weighted(weights: np.ndarray, motion: np.ndarray) -> np.ndarray:
+    # Three matrix-vector products beat one (F, B) @ (B, 3) product: BLAS handles a 3-column
+    # right-hand side poorly (measured about 2x).
+    out = np.empty((weights.shape[0], 3))
+    for axis in range(3):
+        out[:, axis] = weights @ np.ascontiguousarray(motion[:, axis])
+    return out
+
+
+def _bordering(faces: np.ndarray, free: np.ndarray, sponsors: np.ndarray) -> np.ndarray:
+    """Sponsors joined by an edge to a free vertex (the only ones the free region's values depend on)."""
+    edges = edges_of(np.asarray(faces, dtype=np.int64))
+    is_free = np.zeros(int(edges.max()) + 1, dtype=bool)
+    is_free[free] = True
+    is_sponsor = np.zeros_like(is_free)
+    is_sponsor[sponsors] = True
+    touching = np.concatenate([edges[is_free[edges[:, 0]] & is_sponsor[edges[:, 1]], 1],
+                               edges[is_free[edges[:, 1]] & is_sponsor[edges[:, 0]], 0]])
+    return np.unique(touching)
+
+
+@dataclass(frozen=True)
+class RigidGroupBlend:
+    """The harmonic carrier for sponsors in rigid groups plus loose ones (see the module docstring).
+
+    For a group moving by ``x -> R x + t`` its sponsors' motion is ``(R - I) r + t``, so its share of free
+    vertex i is ``(R - I) M_i + t m_i`` with ``M_i`` the weighted sum of the group's rest positions and
+    ``m_i`` the sum of its weights: four numbers per vertex and group, solved once."""
+
+    moments: np.ndarray
+    """(free, groups, 4): per group, the weighted rest positions (3) and the weight sum (1)."""
+    loose_rows: np.ndarray
+    """Rows into the loose sponsors of those bordering the free region."""
+    loose_weights: np.ndarray
+    """(free, bordering loose) dense weights."""
+
+    @staticmethod
+    def solve(rest: np.ndarray, faces: np.ndarray, free: np.ndarray, groups: Sequence[np.ndarray],
+              loose: np.ndarray) -> RigidGroupBlend:
+        rest = np.asarray(rest, dtype=float)
+        loose = np.asarray(loose, dtype=np.int64)
+        sponsors = np.concatenate([*groups, loose]).astype(np.int64)
+        if len(np.unique(sponsors)) != len(sponsors):
+            raise ValueError("a sponsor is in two groups (or a group and the loose set)")
+        bordering = _bordering(faces, free, sponsors)
+        loose_bordering = np.intersect1d(loose, bordering)
+        columns = []
+        for group in groups:
+            member = np.isin(sponsors, group).astype(float)[:, None]
+            columns.append(np.hstack([member * rest[sponsors], member]))
+        is_loose = np.isin(sponsors, loose_bordering)
+        loose_columns = np.zeros((len(sponsors), len(loose_bordering)))
+        loose_columns[np.flatnonzero(is_loose), np.searchsorted(loose_bordering, sponsors[is_loose])] = 1.0
+        values = np.hstack(columns + [loose_columns])
+        solved = harmonic_solve(rest, faces, free, sponsors, values)
+        moments = solved[:, :4 * len(groups)].reshape(len(free), len(groups), 4)
+        loose_position = {int(v): k for k, v in enumerate(loose)}
+        loose_rows = np.array([loose_position[int(v)] for v in loose_bordering], dtype=np.int64)
+        return RigidGroupBlend(np.ascontiguousarray(moments), loose_rows,
+                               np.ascontiguousarray(solved[:, 4 * len(groups):]))
+
+    def motion(self, poses: Sequence[RigidPose], loose_motion: np.ndarray) -> np.ndarray:
+        """(free, 3) motion given each group's pose (in the order solved) and the loose sponsors' motion."""
+        if len(poses) != self.moments.shape[1]:
+            raise ValueError(f"poses: expected {self.moments.shape[1]}, got {len(poses)}")
+        affine = np.stack([np.hstack([pose.rotation - np.eye(3), pose.translation[:, None]]) for pose in poses])
+        out = self.moments.reshape(len(self.moments), -1) @ affine.transpose(0, 2, 1).reshape(-1, 3)
+        if len(self.loose_rows):
+            out += _weighted(self.loose_weights, loose_motion[self.loose_rows])
+        return out
