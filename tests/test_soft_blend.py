@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from anatomy.organ import Organ
 from anatomy.cage import RigidPose
 from anatomy.harmonic import HarmonicBlend, RigidGroupBlend, harmonic_solve
+from anatomy.organ import Organ
 from anatomy.soft import Combined
 
 
