@@ -291,6 +291,12 @@ class Body:
             empty = np.empty(0, dtype=np.int64)
             return DeformResult(method, 0, 0, 0, 0, empty, empty, 0.0)
         if method == "exact":
+            if not displacement.any() and not self._u.any():
+                # The body sits on its base and so do the sponsors: every link is at its base offset, inside
+                # its limits, so the unique minimal movement is none (the usual breathing frame of a body
+                # carried by its base, which would otherwise pay for two full passes).
+                empty = np.empty(0, dtype=np.int64)
+                return DeformResult(method, int(sponsors.shape[0]), 0, 0, 0, empty, empty, 0.0)
             return self._deform_exact(sponsors, displacement)
         return self._deform_seed(sponsors, displacement)
 

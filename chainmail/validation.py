@@ -60,7 +60,8 @@ def as_index_array(name: str, value, count: int) -> np.ndarray:
 def as_unique_indices(name: str, value, count: int) -> np.ndarray:
     """Like :func:`as_index_array`, and every index may appear once."""
     array = as_index_array(name, value, count)
-    if array.size:
+    # Strictly increasing indices (the usual sponsor list) cannot repeat: a linear check spares the sort.
+    if array.size > 1 and not (array[1:] > array[:-1]).all():
         values, counts = np.unique(array, return_counts=True)
         if (counts > 1).any():
             raise ValueError(f"{name} must not repeat an index; {int(values[counts > 1][0])} appears "

@@ -223,6 +223,27 @@ def test_a_rotating_base_is_not_read_as_shear():
     assert body.deform([0, 9], base[[0, 9]]).moved > body.n_elements // 2
 
 
+def test_sponsors_on_a_body_at_its_base_move_nothing_and_a_departure_still_propagates():
+    body = sphere(2)
+    base = body.rest + [0.0, 0.0, 0.5]
+    held = [0, 9, 17]
+    result = body.deform(held, base[held], base=base)
+    assert (result.sponsors, result.visited, result.moved, result.conflicts, result.sponsor_miss) == (3, 0, 0, 0, 0.0)
+    assert np.array_equal(body.positions, base)
+    assert body.largest_displacement == 0.0
+    # The shortcut holds only at rest on the base: a sponsor off its base still drives its neighbours.
+    target = base[held].copy()
+    target[0] += [0.3, 0.0, 0.0]
+    result = body.deform(held, target, base=base)
+    assert result.moved > 1
+    np.testing.assert_allclose(body.positions[held], target, atol=1e-12)
+    assert body.max_violation() <= 1e-15
+    # And a body still dented from an earlier press is worked out in full even with its sponsors on base.
+    result = body.deform(held, base[held], base=base)
+    assert result.visited > 0
+    np.testing.assert_allclose(body.positions[held], base[held], atol=1e-12)
+
+
 def test_displacements_ride_on_a_moving_base():
     body = chain()
     base = body.rest.copy()
