@@ -80,13 +80,15 @@ class SurfaceBinding:
 
     def follow(self, carrier_positions: np.ndarray) -> np.ndarray:
         """Where the bound points are when the carrier space's vertices are at ``carrier_positions``."""
-        on_surface, normal = self.frame(carrier_positions)
-        return on_surface + self.offset[:, None] * normal
-
-    def frame(self, carrier_positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(point on the carrier surface, its unit normal) for every bound point."""
-        tri = carrier_positions[self.corners]
-        return np.einsum("pk,pkj->pj", self.weights, tri), _unit_normals(tri)
+        positions = np.ascontiguousarray(carrier_positions, dtype=np.float64)
+        if positions.ndim != 2 or positions.shape[1] != 3 or (len(self.corners) and len(positions) <= self.corners.max()):
+            raise ValueError(f"carrier_positions: expected (N, 3) with N > {int(self.corners.max(initial=-1))}, "
+                             f"got {positions.shape}")
+        out = np.empty((len(self.offset), 3))
+        _follow(positions, np.ascontiguousarray(self.corners, dtype=np.int64),
+                np.ascontiguousarray(self.weights, dtype=np.float64),
+                np.ascontiguousarray(self.offset, dtype=np.float64), out)
+        return out
 
 
 def _unit_normals(tri: np.ndarray) -> np.ndarray:
@@ -108,6 +110,25 @@ def _barycentric(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
     v = (d11 * d20 - d01 * d21) / denominator
     w = (d00 * d21 - d01 * d20) / denominator
     return np.column_stack([1.0 - v - w, v, w])
+
+
+@numba.njit(cache=True, nogil=True)
+def _follow(positions, corners, weights, offset, out):
+    """Each bound point: its barycentric point on its triangle plus its offset along the unit normal (a
+    degenerate triangle gives no normal, and its point sits on it)."""
+    for p in range(corners.shape[0]):
+        a, b, c = corners[p, 0], corners[p, 1], corners[p, 2]
+        e1x, e1y, e1z = positions[b, 0] - positions[a, 0], positions[b, 1] - positions[a, 1], positions[b, 2] - positions[a, 2]
+        e2x, e2y, e2z = positions[c, 0] - positions[a, 0], positions[c, 1] - positions[a, 1], positions[c, 2] - positions[a, 2]
+        nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+        length = np.sqrt(nx * nx + ny * ny + nz * nz)
+        scale = offset[p] / length if length > 0.0 else 0.0
+        for axis in range(3):
+            out[p, axis] = (weights[p, 0] * positions[a, axis] + weights[p, 1] * positions[b, axis]
+                            + weights[p, 2] * positions[c, axis])
+        out[p, 0] += scale * nx
+        out[p, 1] += scale * ny
+        out[p, 2] += scale * nz
 
 
 @numba.njit(cache=True, nogil=True)

@@ -36,11 +36,12 @@ __all__ = ["HarmonicBlend", "RigidGroupBlend", "harmonic_solve"]
 
 
 def harmonic_solve(rest: np.ndarray, faces: np.ndarray, free: np.ndarray, fixed: np.ndarray,
-                   values: np.ndarray) -> np.ndarray:
+                   values: np.ndarray, extra_edges: np.ndarray | None = None) -> np.ndarray:
     """(len(free), k) harmonic values at ``free`` given ``values`` (len(fixed), k) at ``fixed``.
 
-    ``free`` and ``fixed`` are disjoint vertex indices. A free vertex joined to no fixed vertex through
-    free ones (an island) has no defined value; it is an error, not a silent zero."""
+    ``free`` and ``fixed`` are disjoint vertex indices; ``extra_edges`` (E, 2) join vertices no face joins
+    (struts between separate meshes). A free vertex joined to no fixed vertex through free ones (an island)
+    has no defined value; it is an error, not a silent zero."""
     rest = np.asarray(rest, dtype=float)
     free = np.asarray(free, dtype=np.int64)
     fixed = np.asarray(fixed, dtype=np.int64)
@@ -49,7 +50,7 @@ def harmonic_solve(rest: np.ndarray, faces: np.ndarray, free: np.ndarray, fixed:
         raise ValueError(f"values: expected shape ({len(fixed)}, k), got {values.shape}")
     if np.intersect1d(free, fixed).size:
         raise ValueError("free and fixed vertices overlap")
-    edges = edges_of(np.asarray(faces, dtype=np.int64))
+    edges = _edges(faces, extra_edges)
     conductance = 1.0 / np.maximum(np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1), 1e-9)
     a = np.concatenate([edges[:, 0], edges[:, 1]])
     b = np.concatenate([edges[:, 1], edges[:, 0]])
@@ -105,7 +106,7 @@ class HarmonicBlend:
     sponsor_rows: tuple[np.ndarray, ...]
     """Per organ: rows into the sponsor set of the sponsors bordering the free region."""
     weights: tuple[np.ndarray, ...]
-    """Per organ: (free, bordering) weights; each row sums to 1."""
+    """Per organ: (bordering, free) weights, stored transposed for the product; each column sums to 1."""
 
     @staticmethod
     def solve(rest: np.ndarray, faces: np.ndarray, free: np.ndarray, sponsors: np.ndarray,
@@ -121,7 +122,7 @@ class HarmonicBlend:
             free_rows.append(here)
             sponsor_rows.append(sponsor_row[bordering])
             identity = np.eye(len(bordering))
-            weights.append(np.ascontiguousarray(harmonic_solve(rest, faces, free[here], bordering, identity)))
+            weights.append(np.ascontiguousarray(harmonic_solve(rest, faces, free[here], bordering, identity).T))
         return HarmonicBlend(tuple(free_rows), tuple(sponsor_rows), tuple(weights))
 
     def motion(self, sponsor_motion: np.ndarray, n_free: int) -> np.ndarray:
@@ -132,18 +133,26 @@ class HarmonicBlend:
         return out
 
 
-def _weighted(weights: np.ndarray, motion: np.ndarray) -> np.ndarray:
-    # Three matrix-vector products beat one (F, B) @ (B, 3) product: BLAS handles a 3-column
-    # right-hand side poorly (measured about 2x).
-    out = np.empty((weights.shape[0], 3))
-    for axis in range(3):
-        out[:, axis] = weights @ np.ascontiguousarray(motion[:, axis])
-    return out
+def _weighted(weights_t: np.ndarray, motion: np.ndarray) -> np.ndarray:
+    """(F, 3) weighted motion from (B, F) transposed weights and (B, 3) motion.
+
+    BLAS handles an (F, B) @ (B, 3) product poorly (3 columns); (3, B) @ (B, F) is one well-shaped
+    product, measured 1.5x faster than three matrix-vector products and 1.8x faster than the plain one."""
+    return (np.ascontiguousarray(motion.T) @ weights_t).T
 
 
-def _bordering(faces: np.ndarray, free: np.ndarray, sponsors: np.ndarray) -> np.ndarray:
-    """Sponsors joined by an edge to a free vertex (the only ones the free region's values depend on)."""
+def _edges(faces: np.ndarray, extra_edges: np.ndarray | None) -> np.ndarray:
     edges = edges_of(np.asarray(faces, dtype=np.int64))
+    if extra_edges is None or not len(extra_edges):
+        return edges
+    extra = np.sort(np.asarray(extra_edges, dtype=np.int64).reshape(-1, 2), axis=1)
+    return np.unique(np.vstack([edges, extra[extra[:, 0] != extra[:, 1]]]), axis=0)
+
+
+def _bordering(faces: np.ndarray, free: np.ndarray, sponsors: np.ndarray,
+               extra_edges: np.ndarray | None = None) -> np.ndarray:
+    """Sponsors joined by an edge to a free vertex (the only ones the free region's values depend on)."""
+    edges = _edges(faces, extra_edges)
     is_free = np.zeros(int(edges.max()) + 1, dtype=bool)
     is_free[free] = True
     is_sponsor = np.zeros_like(is_free)
@@ -162,21 +171,22 @@ class RigidGroupBlend:
     ``m_i`` the sum of its weights: four numbers per vertex and group, solved once."""
 
     moments: np.ndarray
-    """(free, groups, 4): per group, the weighted rest positions (3) and the weight sum (1)."""
+    """(groups * 4, free): per group, the weighted rest positions (3) and the weight sum (1) of each free
+    vertex, stored transposed for the product."""
     loose_rows: np.ndarray
     """Rows into the loose sponsors of those bordering the free region."""
     loose_weights: np.ndarray
-    """(free, bordering loose) dense weights."""
+    """(bordering loose, free) dense weights, transposed as :attr:`HarmonicBlend.weights`."""
 
     @staticmethod
     def solve(rest: np.ndarray, faces: np.ndarray, free: np.ndarray, groups: Sequence[np.ndarray],
-              loose: np.ndarray) -> RigidGroupBlend:
+              loose: np.ndarray, extra_edges: np.ndarray | None = None) -> RigidGroupBlend:
         rest = np.asarray(rest, dtype=float)
         loose = np.asarray(loose, dtype=np.int64)
         sponsors = np.concatenate([*groups, loose]).astype(np.int64)
         if len(np.unique(sponsors)) != len(sponsors):
             raise ValueError("a sponsor is in two groups (or a group and the loose set)")
-        bordering = _bordering(faces, free, sponsors)
+        bordering = _bordering(faces, free, sponsors, extra_edges)
         loose_bordering = np.intersect1d(loose, bordering)
         columns = []
         for group in groups:
@@ -186,19 +196,22 @@ class RigidGroupBlend:
         loose_columns = np.zeros((len(sponsors), len(loose_bordering)))
         loose_columns[np.flatnonzero(is_loose), np.searchsorted(loose_bordering, sponsors[is_loose])] = 1.0
         values = np.hstack(columns + [loose_columns])
-        solved = harmonic_solve(rest, faces, free, sponsors, values)
-        moments = solved[:, :4 * len(groups)].reshape(len(free), len(groups), 4)
+        solved = harmonic_solve(rest, faces, free, sponsors, values, extra_edges)
+        moments = solved[:, :4 * len(groups)].T
         loose_position = {int(v): k for k, v in enumerate(loose)}
         loose_rows = np.array([loose_position[int(v)] for v in loose_bordering], dtype=np.int64)
         return RigidGroupBlend(np.ascontiguousarray(moments), loose_rows,
-                               np.ascontiguousarray(solved[:, 4 * len(groups):]))
+                               np.ascontiguousarray(solved[:, 4 * len(groups):].T))
 
     def motion(self, poses: Sequence[RigidPose], loose_motion: np.ndarray) -> np.ndarray:
         """(free, 3) motion given each group's pose (in the order solved) and the loose sponsors' motion."""
-        if len(poses) != self.moments.shape[1]:
-            raise ValueError(f"poses: expected {self.moments.shape[1]}, got {len(poses)}")
-        affine = np.stack([np.hstack([pose.rotation - np.eye(3), pose.translation[:, None]]) for pose in poses])
-        out = self.moments.reshape(len(self.moments), -1) @ affine.transpose(0, 2, 1).reshape(-1, 3)
+        groups = self.moments.shape[0] // 4
+        if len(poses) != groups:
+            raise ValueError(f"poses: expected {groups}, got {len(poses)}")
+        affine = np.empty((3, groups, 4))
+        affine[:, :, :3] = (np.stack([pose.rotation for pose in poses]) - np.eye(3)).transpose(1, 0, 2)
+        affine[:, :, 3] = np.stack([pose.translation for pose in poses]).T
+        out = (affine.reshape(3, -1) @ self.moments).T
         if len(self.loose_rows):
             out += _weighted(self.loose_weights, loose_motion[self.loose_rows])
         return out

@@ -12,6 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.sparse import csr_matrix
 
 from chainmail import RIGID, Body, Material
 
@@ -213,13 +214,20 @@ class CartilageCoupler:
                 else:
                     sponsor_rows.append(rows)
                     carriers += [carrier] * len(rows)
-        edges = np.vstack([edges_of(self.mesh.faces)] + struts)
-        self.body = Body.from_edges(self.mesh.vertices, edges, material)
+        struts = np.vstack(struts) if struts else np.zeros((0, 2), dtype=np.int64)
+        self.body = Body.from_edges(self.mesh.vertices, np.vstack([edges_of(self.mesh.faces), struts]), material)
         self.sponsors = np.concatenate(sponsor_rows)
         order = np.argsort(self.sponsors, kind="stable")
         self.sponsors = self.sponsors[order]
         carrier_of_sponsor = np.array(carriers)[order]
         self.carrier_rows = [(str(c), np.flatnonzero(carrier_of_sponsor == c)) for c in np.unique(carrier_of_sponsor)]
+        # The breathing carrier: the harmonic field of the rib and sternal ends' motion (each end rigid with
+        # its bone), across the struts too, so a cartilage bends evenly between its ends; ChainMail measures
+        # from it, as it does for the diaphragm and the lungs.
+        self.free = np.setdiff1d(np.arange(len(self.mesh.vertices)), self.sponsors)
+        self.blend = RigidGroupBlend.solve(self.mesh.vertices, self.mesh.faces, self.free,
+                                           [self.sponsors[rows] for _, rows in self.carrier_rows],
+                                           np.zeros(0, dtype=np.int64), struts)
         self.last_result = None
 
     def step(self, poses: Mapping[str, RigidPose]) -> None:
@@ -227,10 +235,11 @@ class CartilageCoupler:
         targets = np.empty((len(self.sponsors), 3))
         for carrier, rows in self.carrier_rows:
             targets[rows] = poses[carrier].apply(rest[self.sponsors[rows]])
-        # No carrier pose: the cartilages' ends turn by a few degrees at most, well inside their shear limit,
-        # so ChainMail itself bends them between the rib and the sternum.
-        self.last_result = self.body.deform(self.sponsors, targets)
-        _relax(self.body)
+        base = rest.copy()
+        base[self.free] += self.blend.motion([poses[carrier] for carrier, _ in self.carrier_rows], np.zeros((0, 3)))
+        base[self.sponsors] = targets
+        self.last_result = self.body.deform(self.sponsors, targets, base=base)
+        _relax(self.body, base)
 
     def positions(self) -> dict[str, np.ndarray]:
         return self.mesh.split(self.body.positions)
@@ -263,25 +272,40 @@ class SheetSkins:
             edge_count += 2 * cols
             self.offsets.append(self.offsets[-1] + len(organ.vertices))
         self.rest_edge = np.vstack(edge_points)
-        self.top_of = np.concatenate(top_of)
-        self.bottom_of = np.concatenate(bottom_of)
-        self.blend = np.concatenate(blend)[:, None]
+        top_of, bottom_of, blend = np.concatenate(top_of), np.concatenate(bottom_of), np.concatenate(blend)
+        # Every sheet vertex is a fixed mix of two edge vertices: one sparse product skins them all.
+        rows = np.arange(len(blend))
+        self.skin = csr_matrix((np.concatenate([1.0 - blend, blend]), (np.concatenate([rows, rows]),
+                                np.concatenate([top_of, bottom_of]))), shape=(len(blend), len(self.rest_edge)))
         carriers = np.array(edge_carrier)
-        self.groups = []
-        for carrier in np.unique(carriers):
-            rows = np.flatnonzero(carriers == carrier)
-            deforms = organs[carrier].group == "cartilages"
-            follower = VertexFollower(self.rest_edge[rows], organs[carrier].vertices) if deforms else None
-            self.groups.append((str(carrier), rows, follower))
+        # Edge vertices on bones turn with their bone's pose; those on cartilages keep their offset from the
+        # nearest cartilage vertex. Both are gathered in one step each, not one per carrier (49 of them).
+        bending = np.array([organs[c].group == "cartilages" for c in carriers])
+        self.rigid_carriers = tuple(str(c) for c in np.unique(carriers[~bending]))
+        self.rigid_rows = np.flatnonzero(~bending)
+        self.rigid_pose_of = np.searchsorted(self.rigid_carriers, carriers[~bending])
+        self.cartilage_ids = tuple(str(c) for c in np.unique(carriers[bending]))
+        starts = np.cumsum([0] + [len(organs[c].vertices) for c in self.cartilage_ids])
+        stacked = np.vstack([organs[c].vertices for c in self.cartilage_ids]) if self.cartilage_ids else np.zeros((0, 3))
+        self.bending_rows = np.flatnonzero(bending)
+        self.follower = VertexFollower(self.rest_edge[self.bending_rows], stacked) if len(self.bending_rows) else None
+        if self.follower is not None:
+            # A cartilage edge vertex follows its own cartilage, not whichever is nearest in the stack.
+            own = np.searchsorted(self.cartilage_ids, carriers[bending])
+            for k, carrier in enumerate(self.cartilage_ids):
+                mine = own == k
+                piece = VertexFollower(self.rest_edge[self.bending_rows[mine]], organs[carrier].vertices)
+                self.follower.nearest[mine] = piece.nearest + starts[k]
+                self.follower.offset[mine] = piece.offset
 
     def positions(self, poses: Mapping[str, RigidPose], deformable: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         edge = np.empty_like(self.rest_edge)
-        for carrier, rows, follower in self.groups:
-            if follower is None:
-                edge[rows] = poses[carrier].apply(self.rest_edge[rows])
-            else:
-                edge[rows] = follower.follow(deformable[carrier])
-        every = (1.0 - self.blend) * edge[self.top_of] + self.blend * edge[self.bottom_of]
+        rotation = np.stack([poses[c].rotation for c in self.rigid_carriers])[self.rigid_pose_of]
+        translation = np.stack([poses[c].translation for c in self.rigid_carriers])[self.rigid_pose_of]
+        edge[self.rigid_rows] = np.einsum("pij,pj->pi", rotation, self.rest_edge[self.rigid_rows]) + translation
+        if self.follower is not None:
+            edge[self.bending_rows] = self.follower.follow(np.vstack([deformable[c] for c in self.cartilage_ids]))
+        every = self.skin @ edge
         return {organ_id: every[self.offsets[k]:self.offsets[k + 1]] for k, organ_id in enumerate(self.ids)}
 
 

@@ -37,7 +37,7 @@ def test_weights_are_a_partition_of_unity_within_each_organ():
     blend, free, sponsors = _blend(mesh)
     assert len(blend.weights) == 2
     for rows, bordering, weights in zip(blend.free_rows, blend.sponsor_rows, blend.weights):
-        np.testing.assert_allclose(weights.sum(axis=1), 1.0, atol=1e-12)
+        np.testing.assert_allclose(weights.sum(axis=0), 1.0, atol=1e-12)
         assert (weights >= -1e-12).all()  # the discrete maximum principle: no overshoot
         organ_of_free = free[rows] >= len(mesh.vertices) // 2
         organ_of_sponsor = sponsors[bordering] >= len(mesh.vertices) // 2
