@@ -18,6 +18,10 @@ PATTERNS = ("quiet", "deep", "tachypnoea", "cheyne_stokes")
 
 def main(quick: bool = False) -> dict:
     from anatomy import build_thorax
+    from server.native_threads import use_one_blas_thread
+
+    # As the viewer runs it: BLAS on one thread (server/native_threads.py says why).
+    use_one_blas_thread()
 
     start = time.perf_counter()
     thorax = build_thorax(progress=lambda message, fraction: print(f"  {message} ({fraction:.0%})",

@@ -32,6 +32,7 @@ from .camera import CameraPose, CameraTween, preset_pose, scene_bounds
 from .controls import GROUP_TITLES, REGION_TITLES
 from .labels import LabelLayer
 from .lecture import InboundGuard, PresenterPolicy
+from .native_threads import use_one_blas_thread
 from .readouts import ReadoutHistory, chart_data, chart_series, on_pattern_scale
 from .scene import DETAIL_LEVELS, SceneModel, SceneTier
 from .session import ClientSession
@@ -40,7 +41,12 @@ from .streaming import Scheduler
 from .stylus import StylusService
 from .text import describe_scene, escape_markdown, format_readouts
 from .view_state import ViewState
-from .viser_tuning import drop_connections, install_encoding_cache, raise_window_limit
+from .viser_tuning import (
+    drop_connections,
+    install_encoding_cache,
+    install_loop_safe_events,
+    raise_window_limit,
+)
 
 __all__ = ["RibcageApp", "create_app"]
 
@@ -152,7 +158,9 @@ class RibcageApp:
         if self._started:
             raise RuntimeError("RibcageApp already started")
         self._started = True
+        use_one_blas_thread()
         install_encoding_cache()
+        install_loop_safe_events()
         # The UI thread never waits for a disconnect to be processed, so a write can land on a
         # connection that closed a moment ago; viser warns about each such buffer. Expected here.
         warnings.filterwarnings("ignore", message=r"Queued a \w+ on a closed connection", category=UserWarning)

@@ -30,6 +30,7 @@ import threading
 from collections.abc import Callable
 from types import MappingProxyType
 
+from .native_threads import use_one_blas_thread
 from .sim_loop import COMMANDS, SPEED_RANGE, FrameBus, SimLoop, SimStats
 
 __all__ = ["SimProcess"]
@@ -64,6 +65,7 @@ def _child_main(factory, factory_kwargs: dict, rate_hz: float, frames, commands)
     # Ctrl+C in a terminal reaches the whole process group; the server stops this process itself
     # (or it ends when the server's end of the pipe closes).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    use_one_blas_thread()
     try:
 
         def progress(message: str, fraction: float) -> None:

@@ -16,17 +16,28 @@
    outlives ``stop`` by websockets' close timeout and its late disconnect callbacks hit a thread
    pool that is already shut down. :func:`drop_connections` aborts them first.
 
-All three depend on viser internals, which is why viser is pinned (``pyproject.toml``);
+4. **Wake a connection's sender on its own event loop.** viser's ``AsyncMessageBuffer.push`` calls
+   ``asyncio.Event.set()`` on the calling thread (the UI thread here) besides scheduling it on the
+   event loop. ``asyncio.Event`` is not thread-safe: ``set`` walks the waiters while the loop adds and
+   removes them, and a 10-minute soak with 30 browsers hit ``RuntimeError: deque mutated during
+   iteration`` there once (that tick of the shared stream was cut short). Every push also has the loop
+   set the event (at once, or when the atomic block ends), so :func:`install_loop_safe_events` makes the
+   buffers' events hand a set from any other thread to their loop instead of running it there.
+
+All four depend on viser internals, which is why viser is pinned (``pyproject.toml``);
 ``tests/test_server_wire.py`` checks the encoded bytes are the same with and without (1).
 """
 
 from __future__ import annotations
 
+import asyncio
 import time
 
+from viser.infra import _async_message_buffer as infra_buffer
 from viser.infra import _messages as infra_messages
 
-__all__ = ["MAX_WINDOW_MESSAGES", "drop_connections", "install_encoding_cache", "raise_window_limit"]
+__all__ = ["MAX_WINDOW_MESSAGES", "LoopSafeEvent", "drop_connections", "install_encoding_cache",
+           "install_loop_safe_events", "raise_window_limit"]
 
 MAX_WINDOW_MESSAGES = 2048
 _CACHED_TYPES = frozenset(
@@ -65,6 +76,43 @@ def install_encoding_cache() -> None:
     as_serializable_dict.__wrapped__ = original
     infra_messages.Message.as_serializable_dict = as_serializable_dict
     _installed = True
+
+
+class LoopSafeEvent(asyncio.Event):
+    """An ``asyncio.Event`` whose ``set`` from a thread other than its loop's is run on that loop."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        super().__init__()
+        self._home = loop
+
+    def set(self) -> None:
+        try:
+            running = asyncio.get_running_loop()
+        except RuntimeError:
+            running = None
+        if running is self._home:
+            super().set()
+            return
+        try:
+            self._home.call_soon_threadsafe(super().set)
+        except RuntimeError:  # the loop has closed: nobody is left to wake
+            pass
+
+
+def install_loop_safe_events() -> None:
+    """Give every viser message buffer created from now on a :class:`LoopSafeEvent` (idempotent)."""
+    buffer_class = infra_buffer.AsyncMessageBuffer
+    if getattr(buffer_class.__init__, "_ribcage_loop_safe", False):
+        return
+    original = buffer_class.__init__
+
+    def __init__(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        self.message_event = LoopSafeEvent(self.event_loop)
+
+    __init__._ribcage_loop_safe = True
+    __init__.__wrapped__ = original
+    buffer_class.__init__ = __init__
 
 
 def raise_window_limit(buffer) -> None:

@@ -3,6 +3,7 @@ protocol. On loopback every browser presents (the lecture tests cover followers)
 
 from __future__ import annotations
 
+import asyncio
 import socket
 import time
 
@@ -205,6 +206,51 @@ def test_encoding_cache_sends_the_same_bytes():
     buffers: list = []
     mesh_update.as_serializable_dict(buffers)
     assert "_ribcage_encoded" not in mesh_update.__dict__ and len(buffers) == 1
+
+
+def test_a_buffer_event_set_from_another_thread_runs_on_its_loop():
+    loop = asyncio.new_event_loop()
+    try:
+        event = viser_tuning.LoopSafeEvent(loop)
+        woken = []
+
+        async def wait() -> None:
+            await event.wait()
+            woken.append(True)
+
+        waiter = loop.create_task(wait())
+        loop.run_until_complete(asyncio.sleep(0))  # the waiter is parked on the event
+        # From this (non-loop) thread the waiters are not touched: the set is queued for the loop.
+        event.set()
+        assert not event.is_set() and not woken
+        loop.run_until_complete(waiter)
+        assert event.is_set() and woken == [True]
+        # On its own loop a set is immediate.
+        event.clear()
+
+        async def set_here() -> bool:
+            event.set()
+            return event.is_set()
+
+        assert loop.run_until_complete(set_here())
+    finally:
+        loop.close()
+    event.set()  # a closed loop has nobody to wake; no error
+
+
+def test_viser_buffers_get_loop_safe_events_once_installed():
+    viser_tuning.install_loop_safe_events()
+    viser_tuning.install_loop_safe_events()  # idempotent: wrapped once
+    from viser.infra._async_message_buffer import AsyncMessageBuffer
+
+    assert AsyncMessageBuffer.__init__.__wrapped__.__name__ == "__init__"
+    assert not hasattr(AsyncMessageBuffer.__init__.__wrapped__, "_ribcage_loop_safe")
+    loop = asyncio.new_event_loop()
+    try:
+        buffer = AsyncMessageBuffer(loop, persistent_messages=False)
+        assert isinstance(buffer.message_event, viser_tuning.LoopSafeEvent)
+    finally:
+        loop.close()
 
 
 def test_slow_and_stalled_clients_do_not_slow_the_simulation_or_others(app_factory, clients):
