@@ -26,13 +26,50 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.linalg import splu
 
 from .cage import RigidPose
 from .geometry.meshing import edges_of
 
-__all__ = ["HarmonicBlend", "RigidGroupBlend", "harmonic_solve"]
+__all__ = ["HarmonicBlend", "LinearMap", "RigidGroupBlend", "harmonic_solve"]
+
+#: A solved map with fewer nonzeros than this share is kept sparse (separate meshes in one solve, such as
+#: the 24 cartilages, leave most weights exactly zero).
+SPARSE_BELOW = 0.5
+
+
+@dataclass(frozen=True)
+class LinearMap:
+    """``values (K, 3) -> (F, 3)`` through a fixed (F, K) matrix, solved once.
+
+    Kept sparse (only exact zeros dropped) when mostly zeros, otherwise dense and transposed: BLAS
+    handles an (F, K) @ (K, 3) product poorly, and (3, K) @ (K, F) is one well-shaped product
+    (measured 1.5x faster than three matrix-vector products)."""
+
+    matrix: object
+    """scipy CSR (F, K), or a dense (K, F) array."""
+
+    @staticmethod
+    def of(dense: np.ndarray) -> LinearMap:
+        dense = np.asarray(dense, dtype=float)
+        if np.count_nonzero(dense) < SPARSE_BELOW * dense.size:
+            return LinearMap(csr_matrix(dense))
+        return LinearMap(np.ascontiguousarray(dense.T))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(F, K)."""
+        return self.matrix.shape if isinstance(self.matrix, csr_matrix) else self.matrix.shape[::-1]
+
+    def __call__(self, values: np.ndarray) -> np.ndarray:
+        if isinstance(self.matrix, csr_matrix):
+            return self.matrix @ values
+        return (np.ascontiguousarray(np.asarray(values).T) @ self.matrix).T
+
+    def toarray(self) -> np.ndarray:
+        """The (F, K) matrix, dense."""
+        return self.matrix.toarray() if isinstance(self.matrix, csr_matrix) else self.matrix.T.copy()
 
 
 def harmonic_solve(rest: np.ndarray, faces: np.ndarray, free: np.ndarray, fixed: np.ndarray,
@@ -105,8 +142,8 @@ class HarmonicBlend:
     """Per organ: rows into the free set."""
     sponsor_rows: tuple[np.ndarray, ...]
     """Per organ: rows into the sponsor set of the sponsors bordering the free region."""
-    weights: tuple[np.ndarray, ...]
-    """Per organ: (bordering, free) weights, stored transposed for the product; each column sums to 1."""
+    weights: tuple[LinearMap, ...]
+    """Per organ: the (free, bordering) weights; each row sums to 1."""
 
     @staticmethod
     def solve(rest: np.ndarray, faces: np.ndarray, free: np.ndarray, sponsors: np.ndarray,
@@ -122,23 +159,15 @@ class HarmonicBlend:
             free_rows.append(here)
             sponsor_rows.append(sponsor_row[bordering])
             identity = np.eye(len(bordering))
-            weights.append(np.ascontiguousarray(harmonic_solve(rest, faces, free[here], bordering, identity).T))
+            weights.append(LinearMap.of(harmonic_solve(rest, faces, free[here], bordering, identity)))
         return HarmonicBlend(tuple(free_rows), tuple(sponsor_rows), tuple(weights))
 
     def motion(self, sponsor_motion: np.ndarray, n_free: int) -> np.ndarray:
         """(n_free, 3) motion of the free vertices given the sponsors' motion (k, 3)."""
         out = np.zeros((n_free, 3))
         for rows, bordering, weights in zip(self.free_rows, self.sponsor_rows, self.weights):
-            out[rows] = _weighted(weights, sponsor_motion[bordering])
+            out[rows] = weights(sponsor_motion[bordering])
         return out
-
-
-def _weighted(weights_t: np.ndarray, motion: np.ndarray) -> np.ndarray:
-    """(F, 3) weighted motion from (B, F) transposed weights and (B, 3) motion.
-
-    BLAS handles an (F, B) @ (B, 3) product poorly (3 columns); (3, B) @ (B, F) is one well-shaped
-    product, measured 1.5x faster than three matrix-vector products and 1.8x faster than the plain one."""
-    return (np.ascontiguousarray(motion.T) @ weights_t).T
 
 
 def _edges(faces: np.ndarray, extra_edges: np.ndarray | None) -> np.ndarray:
@@ -170,13 +199,13 @@ class RigidGroupBlend:
     vertex i is ``(R - I) M_i + t m_i`` with ``M_i`` the weighted sum of the group's rest positions and
     ``m_i`` the sum of its weights: four numbers per vertex and group, solved once."""
 
-    moments: np.ndarray
-    """(groups * 4, free): per group, the weighted rest positions (3) and the weight sum (1) of each free
-    vertex, stored transposed for the product."""
+    moments: LinearMap
+    """(free, groups * 4): per group, the weighted rest positions (3) and the weight sum (1) of each free
+    vertex."""
     loose_rows: np.ndarray
     """Rows into the loose sponsors of those bordering the free region."""
-    loose_weights: np.ndarray
-    """(bordering loose, free) dense weights, transposed as :attr:`HarmonicBlend.weights`."""
+    loose_weights: LinearMap
+    """(free, bordering loose) weights."""
 
     @staticmethod
     def solve(rest: np.ndarray, faces: np.ndarray, free: np.ndarray, groups: Sequence[np.ndarray],
@@ -197,21 +226,20 @@ class RigidGroupBlend:
         loose_columns[np.flatnonzero(is_loose), np.searchsorted(loose_bordering, sponsors[is_loose])] = 1.0
         values = np.hstack(columns + [loose_columns])
         solved = harmonic_solve(rest, faces, free, sponsors, values, extra_edges)
-        moments = solved[:, :4 * len(groups)].T
         loose_position = {int(v): k for k, v in enumerate(loose)}
         loose_rows = np.array([loose_position[int(v)] for v in loose_bordering], dtype=np.int64)
-        return RigidGroupBlend(np.ascontiguousarray(moments), loose_rows,
-                               np.ascontiguousarray(solved[:, 4 * len(groups):].T))
+        return RigidGroupBlend(LinearMap.of(solved[:, :4 * len(groups)]), loose_rows,
+                               LinearMap.of(solved[:, 4 * len(groups):]))
 
     def motion(self, poses: Sequence[RigidPose], loose_motion: np.ndarray) -> np.ndarray:
         """(free, 3) motion given each group's pose (in the order solved) and the loose sponsors' motion."""
-        groups = self.moments.shape[0] // 4
+        groups = self.moments.shape[1] // 4
         if len(poses) != groups:
             raise ValueError(f"poses: expected {groups}, got {len(poses)}")
         affine = np.empty((3, groups, 4))
         affine[:, :, :3] = (np.stack([pose.rotation for pose in poses]) - np.eye(3)).transpose(1, 0, 2)
         affine[:, :, 3] = np.stack([pose.translation for pose in poses]).T
-        out = (affine.reshape(3, -1) @ self.moments).T
+        out = self.moments(affine.reshape(3, -1).T)
         if len(self.loose_rows):
-            out += _weighted(self.loose_weights, loose_motion[self.loose_rows])
+            out = out + self.loose_weights(loose_motion[self.loose_rows])
         return out

@@ -285,26 +285,27 @@ class SheetSkins:
         self.rigid_rows = np.flatnonzero(~bending)
         self.rigid_pose_of = np.searchsorted(self.rigid_carriers, carriers[~bending])
         self.cartilage_ids = tuple(str(c) for c in np.unique(carriers[bending]))
-        starts = np.cumsum([0] + [len(organs[c].vertices) for c in self.cartilage_ids])
-        stacked = np.vstack([organs[c].vertices for c in self.cartilage_ids]) if self.cartilage_ids else np.zeros((0, 3))
         self.bending_rows = np.flatnonzero(bending)
-        self.follower = VertexFollower(self.rest_edge[self.bending_rows], stacked) if len(self.bending_rows) else None
-        if self.follower is not None:
-            # A cartilage edge vertex follows its own cartilage, not whichever is nearest in the stack.
-            own = np.searchsorted(self.cartilage_ids, carriers[bending])
-            for k, carrier in enumerate(self.cartilage_ids):
-                mine = own == k
-                piece = VertexFollower(self.rest_edge[self.bending_rows[mine]], organs[carrier].vertices)
-                self.follower.nearest[mine] = piece.nearest + starts[k]
-                self.follower.offset[mine] = piece.offset
+        # Rows into the cartilages' vertices stacked in cartilage_ids order, each on its own cartilage.
+        self.cartilage_nearest = np.empty(len(self.bending_rows), dtype=np.int64)
+        self.cartilage_offset = np.empty((len(self.bending_rows), 3))
+        own = np.searchsorted(self.cartilage_ids, carriers[bending])
+        start = 0
+        for k, carrier in enumerate(self.cartilage_ids):
+            mine = own == k
+            piece = VertexFollower(self.rest_edge[self.bending_rows[mine]], organs[carrier].vertices)
+            self.cartilage_nearest[mine] = piece.nearest + start
+            self.cartilage_offset[mine] = piece.offset
+            start += len(organs[carrier].vertices)
 
     def positions(self, poses: Mapping[str, RigidPose], deformable: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         edge = np.empty_like(self.rest_edge)
         rotation = np.stack([poses[c].rotation for c in self.rigid_carriers])[self.rigid_pose_of]
         translation = np.stack([poses[c].translation for c in self.rigid_carriers])[self.rigid_pose_of]
         edge[self.rigid_rows] = np.einsum("pij,pj->pi", rotation, self.rest_edge[self.rigid_rows]) + translation
-        if self.follower is not None:
-            edge[self.bending_rows] = self.follower.follow(np.vstack([deformable[c] for c in self.cartilage_ids]))
+        if self.cartilage_ids:
+            stacked = np.vstack([deformable[c] for c in self.cartilage_ids])
+            edge[self.bending_rows] = stacked[self.cartilage_nearest] + self.cartilage_offset
         every = self.skin @ edge
         return {organ_id: every[self.offsets[k]:self.offsets[k + 1]] for k, organ_id in enumerate(self.ids)}
 
@@ -464,6 +465,14 @@ class LungCoupler:
         self.base = rest
         self._deform = PressedDeform(self.body, self.mesh, material)
         self.last_result = None
+
+    @property
+    def wall_rows(self) -> np.ndarray:
+        """The wall carrier rows a step reads: the costal bindings' corners and the sliding strip's
+        candidate triangles."""
+        contact = self.strip_contact
+        return np.unique(np.concatenate([self.costal_binding.corners.ravel(),
+                                         contact.faces[contact.candidates].ravel()]))
 
     def targets(self, wall_positions: np.ndarray, floor_positions: np.ndarray) -> np.ndarray:
         parts = np.vstack([self.costal_binding.follow(wall_positions), self.floor_binding.follow(floor_positions),

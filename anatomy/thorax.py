@@ -99,6 +99,14 @@ class Thorax:
         self._floor = CarrierSpace.of(["diaphragm"], rest, faces)
         self.lungs = LungCoupler(self.organs, self._wall, self._wall.stack(rest), self._floor,
                                  self._floor.stack(rest), self.organs["heart"], chosen["lungs"], BINDING_REACH_M)
+        # The lungs read only the wall vertices their bindings and sliding strip touch; posing just those
+        # spares most of the ribs' vertices every frame, and the rest stay NaN so a stray read fails loudly.
+        needed = self.lungs.wall_rows
+        self._wall_rows = {}
+        for k, organ_id in enumerate(self._wall.ids):
+            start, stop = self._wall.offsets[k], self._wall.offsets[k + 1]
+            rows = needed[(needed >= start) & (needed < stop)]
+            self._wall_rows[organ_id] = (rows, rows - start)
         # Each soft body's step is guarded: a failure in one holds that organ and the rest breathes on.
         self._guards = {organ: OrganGuard(organ, coupler, log) for organ, coupler in
                         (("cartilages", self.cartilages), ("diaphragm", self.diaphragm), ("lungs", self.lungs))}
@@ -246,8 +254,10 @@ class Thorax:
         deformable["diaphragm"] = guards["diaphragm"].positions()
         anchor = tendon.apply(self._heart_anchor)
         poses["heart"] = RigidPose(np.eye(3), anchor - self._heart_anchor)
-        wall = self._wall.stack({i: (poses[i].apply(self.organs[i].vertices) if i in poses else deformable[i])
-                                 for i in self._wall.ids})
+        wall = np.full((int(self._wall.offsets[-1]), 3), np.nan)
+        for organ_id, (rows, local) in self._wall_rows.items():
+            wall[rows] = (poses[organ_id].apply(self.organs[organ_id].vertices[local]) if organ_id in poses
+                          else deformable[organ_id][local])
         guards["lungs"].step(wall, deformable["diaphragm"], [p for p in presses if p.organ_id != "diaphragm"])
         deformable.update(guards["lungs"].positions())
         self._poses = poses

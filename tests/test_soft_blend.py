@@ -6,9 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+from scipy.sparse import csr_matrix
 
 from anatomy.cage import RigidPose
-from anatomy.harmonic import HarmonicBlend, RigidGroupBlend, harmonic_solve
+from anatomy.harmonic import HarmonicBlend, LinearMap, RigidGroupBlend, harmonic_solve
 from anatomy.organ import Organ
 from anatomy.soft import Combined
 
@@ -37,7 +38,8 @@ def test_weights_are_a_partition_of_unity_within_each_organ():
     blend, free, sponsors = _blend(mesh)
     assert len(blend.weights) == 2
     for rows, bordering, weights in zip(blend.free_rows, blend.sponsor_rows, blend.weights):
-        np.testing.assert_allclose(weights.sum(axis=0), 1.0, atol=1e-12)
+        weights = weights.toarray()
+        np.testing.assert_allclose(weights.sum(axis=1), 1.0, atol=1e-12)
         assert (weights >= -1e-12).all()  # the discrete maximum principle: no overshoot
         organ_of_free = free[rows] >= len(mesh.vertices) // 2
         organ_of_sponsor = sponsors[bordering] >= len(mesh.vertices) // 2
@@ -143,3 +145,16 @@ def test_a_free_island_is_an_error_not_a_silent_zero():
     with pytest.raises(ValueError, match=r"144 free vertices \(first: vertex 144\) are joined to no sponsor"):
         harmonic_solve(both_rest, both_faces, np.concatenate([free, island]), fixed, np.zeros((len(fixed), 1)))
 
+
+
+def test_a_linear_map_is_the_same_product_stored_sparse_or_dense():
+    rng = np.random.default_rng(11)
+    dense = rng.random((40, 12))
+    mostly_zero = dense * (rng.random((40, 12)) < 0.2)
+    values = rng.normal(size=(12, 3))
+    for matrix, sparse in ((dense, False), (mostly_zero, True)):
+        mapped = LinearMap.of(matrix)
+        assert isinstance(mapped.matrix, csr_matrix) is sparse
+        assert mapped.shape == (40, 12)
+        np.testing.assert_allclose(mapped(values), matrix @ values, rtol=1e-13, atol=1e-15)
+        np.testing.assert_array_equal(mapped.toarray(), matrix)

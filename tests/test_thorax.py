@@ -160,9 +160,10 @@ def test_the_fold_detector_sees_a_fold_and_passes_a_bend():
     assert set(inverted_faces(grid, folded, faces).tolist()) == {8, 9}
 
 
-# Quiet breathing spans about f = 0 to 0.14 and a normal expiration reaches below FRC. Past f = 0.15 (and
-# below f = -0.1) a few faces still fold in the strip of lung between the rising wall and the falling
-# dome at the costophrenic recess (issue 3); the diaphragm holds through f = 0.3.
+# Quiet breathing spans about f = 0 to 0.14 and a normal expiration reaches below FRC. Past f = 0.15 a few
+# faces still fold in the strip of lung between the rising wall and the falling dome at the costophrenic
+# recess; below f = -0.1 the rising tendon also squeezes the lung's face on the heart (issue 3). The
+# diaphragm holds through f = 0.3.
 @pytest.mark.parametrize("fraction", [-0.1, 0.0, 0.05, 0.1, 0.15])
 def test_soft_organs_stay_closed_and_uninverted(thorax, fraction):
     thorax.set_inspiration(fraction)
