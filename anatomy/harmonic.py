@@ -9,12 +9,15 @@ its whole extent instead of folding where the nearest sponsor changes.
 The equation is linear, so it is solved once at rest for weights and a frame costs small matrix
 products. Two forms:
 
-- :class:`HarmonicBlend` keeps dense weights on the sponsors bordering the free region, for sponsors
-  that move independently (the lungs' bindings on the chest wall and the dome).
+- :class:`HarmonicBlend` keeps weights on the sponsors bordering the free region, for sponsors that
+  move independently (the lungs' bindings on the chest wall and the dome).
 - :class:`RigidGroupBlend` serves sponsors that come in rigid groups (the diaphragm's tendon, its
-  attachments on ribs, xiphoid and spine): a group's motion is affine in the rest position, so its
-  whole contribution to a free vertex folds into four numbers, and a frame costs a product with the
-  groups' poses. Sponsors on deforming carriers (the cartilages) keep dense weights.
+  attachments on ribs, xiphoid and spine; the cartilages' bony ends): a group's motion is affine in
+  the rest position, so its whole contribution to a free vertex folds into four numbers, and a frame
+  costs a product with the groups' poses. Sponsors on deforming carriers (the diaphragm's margin on
+  the cartilages) keep plain weights.
+
+Each solved map is a :class:`LinearMap`, sparse when mostly zeros (separate meshes solved together).
 
 The sparse solve is SciPy's SuperLU factorisation: a few tens of milliseconds for the diaphragm's
 4500 free vertices, where a dense solve takes seconds.
