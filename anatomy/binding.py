@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .geometry.spatial import TriangleIndex, _closest_on_triangle
+from .geometry.spatial import TriangleIndex
 
-__all__ = ["CarrierSpace", "SlidingContact", "SurfaceBinding"]
+__all__ = ["CarrierSpace", "SurfaceBinding"]
 
 
 @dataclass(frozen=True)
@@ -129,59 +129,3 @@ def _follow(positions, corners, weights, offset, out):
         out[p, 0] += scale * nx
         out[p, 1] += scale * ny
         out[p, 2] += scale * nz
-
-
-@numba.njit(cache=True, nogil=True)
-def _closest_among(points, vertices, faces, candidates, out_point, out_face):
-    """For each point, the closest point on its candidate triangles (rows of ``candidates``, -1 padded)."""
-    for p in range(points.shape[0]):
-        best = np.inf
-        px, py, pz = points[p, 0], points[p, 1], points[p, 2]
-        for c in range(candidates.shape[1]):
-            f = candidates[p, c]
-            if f < 0:
-                break
-            a, b, d = faces[f, 0], faces[f, 1], faces[f, 2]
-            qx, qy, qz = _closest_on_triangle(px, py, pz, vertices[a, 0], vertices[a, 1], vertices[a, 2],
-                                              vertices[b, 0], vertices[b, 1], vertices[b, 2],
-                                              vertices[d, 0], vertices[d, 1], vertices[d, 2])
-            dist = (qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2
-            if dist < best:
-                best = dist
-                out_point[p, 0] = qx
-                out_point[p, 1] = qy
-                out_point[p, 2] = qz
-                out_face[p] = f
-
-
-class SlidingContact:
-    """Points that glide along a moving carrier surface at their rest distance from it.
-
-    Each frame a point's proposed position is put back at its rest offset along the normal of the carrier
-    triangle now closest to it, searched among the triangles that were near it at rest (so a point can slide
-    a few centimetres without a global search).
-    """
-
-    def __init__(self, points: np.ndarray, space: CarrierSpace, rest: np.ndarray, reach_m: float,
-                 candidates_per_point: int = 32) -> None:
-        binding = SurfaceBinding.bind(points, space, rest, reach_m)
-        self.offset = binding.offset
-        centres = rest[space.faces].mean(axis=1)
-        distance = np.linalg.norm(points[:, None, :] - centres[None, :, :], axis=2)
-        k = min(candidates_per_point, len(centres))
-        self.candidates = np.argsort(distance, axis=1)[:, :k].astype(np.int64)
-        self.faces = space.faces
-
-    def place(self, points: np.ndarray, carrier_positions: np.ndarray) -> np.ndarray:
-        closest = np.empty_like(points)
-        face = np.full(len(points), -1, dtype=np.int64)
-        _closest_among(np.ascontiguousarray(points), np.ascontiguousarray(carrier_positions), self.faces,
-                       self.candidates, closest, face)
-        # A NaN compares false with every distance, so its point finds no triangle; indexing with the -1
-        # would quietly read the last face instead of failing.
-        lost = int((face < 0).sum())
-        if lost:
-            raise ValueError(f"sliding contact: {lost} of {len(points)} points found no carrier triangle "
-                             f"(non-finite points or carrier positions)")
-        normal = _unit_normals(carrier_positions[self.faces[face]])
-        return closest + self.offset[:, None] * normal

@@ -16,12 +16,13 @@ from scipy.sparse import csr_matrix
 
 from chainmail import RIGID, Body, Material
 
-from .binding import CarrierSpace, SlidingContact, SurfaceBinding
+from .binding import CarrierSpace, SurfaceBinding
 from .cage import IDENTITY, RigidPose
 from .geometry.meshing import edges_of
 from .geometry.spatial import TriangleIndex
 from .harmonic import HarmonicBlend, RigidGroupBlend
 from .organ import Organ
+from .pleural_slide import PleuralSlide
 
 __all__ = [
     "DEFAULT_MATERIALS",
@@ -401,18 +402,25 @@ class DiaphragmCoupler:
 
 class LungCoupler:
     """Both lungs in one body. Their costal faces are bound to the inner chest wall, their bases to the
-    diaphragm; the hila and the mediastinal faces away from the heart stay anchored. What lies between
-    (the borders, the strips where one carrier's face meets another's, the face on the heart, the lowest
-    strip of the mediastinal face that slides down as the dome descends) is carried by the harmonic
-    blend of the sponsors' motion (:class:`HarmonicBlend`); ChainMail measures from that carrier, so a stylus dent stays within the lung's
-    limits and relaxes back to it."""
+    diaphragm; the hila and the mediastinal faces away from the heart stay anchored. Above the base, a
+    band of the costal and mediastinal faces glides up the pleura as the dome rises (:class:`PleuralSlide`),
+    out of the costophrenic recess and along the mediastinum. What lies between (the borders, the face on
+    the heart, the lowest strip of the mediastinal face) is carried by the harmonic blend of the sponsors'
+    motion (:class:`HarmonicBlend`); ChainMail measures from that carrier, so a stylus dent stays within
+    the lung's limits and relaxes back to it."""
 
     #: The lowest strip of each mediastinal face (above the lung's diaphragmatic face) is left free.
     SLIDING_STRIP_M = 0.04
-    #: Width of the free strip of costal face next to the diaphragmatic face.
-    RECESS_STRIP_M = 0.012
     #: Width of the free band between the part of the mediastinal face on the heart and the anchored rest.
     HEART_BAND_M = 0.04
+    #: Height (along the surface, from the diaphragmatic face) of the band that glides as the dome rises:
+    #: narrower bands squeeze the recess into folds at residual volume, wider ones climb past the wall.
+    GLIDE_BAND_M = 0.075
+    #: Spacing of the glide paths' samples, and the farthest a vertex glides (the dome rises 45 mm).
+    GLIDE_STEP_M = 0.002
+    GLIDE_LONGEST_M = 0.06
+    #: The top of each lung (the apex) within this of its highest point anchors the glide paths' field.
+    APEX_M = 0.015
 
     def __init__(self, organs: Mapping[str, Organ], wall: CarrierSpace, wall_rest: np.ndarray,
                  floor: CarrierSpace, floor_rest: np.ndarray, heart: Organ, material: Material,
@@ -420,10 +428,11 @@ class LungCoupler:
         self.mesh = Combined.of(organs, ("lung_L", "lung_R"))
         self.body = Body.from_mesh(self.mesh.vertices, self.mesh.faces, material)
         rest = self.mesh.vertices
-        costal, floor_rows, mediastinal, hilum = [], [], [], []
+        costal, floor_rows, mediastinal, hilum, apex = [], [], [], [], []
         for organ_id in self.mesh.ids:
             sets = organs[organ_id].vertex_sets
-            start = self.mesh.slice(organ_id).start
+            part = self.mesh.slice(organ_id)
+            start = part.start
             floor_here = np.asarray(sets["diaphragmatic"], dtype=np.int64) + start
             floor_rows.append(floor_here)
             costal.append(np.asarray(sets["costal"], dtype=np.int64) + start)
@@ -431,15 +440,13 @@ class LungCoupler:
             here = np.asarray(sets["mediastinal"], dtype=np.int64) + start
             base_top = rest[floor_here, 2].max() if len(floor_here) else -np.inf
             mediastinal.append(here[rest[here, 2] > base_top + self.SLIDING_STRIP_M])
+            heights = rest[part, 2]
+            apex.append(np.flatnonzero(heights > heights.max() - self.APEX_M) + start)
         diaphragmatic = np.unique(np.concatenate(floor_rows))
         costal = np.setdiff1d(np.unique(np.concatenate(costal)), diaphragmatic)
-        # Where the costal face meets the diaphragmatic one the two carriers part (the wall rises, the dome
-        # falls): a narrow strip of the costal face is left free to slide, as the lung slides into the recess.
-        gap = np.linalg.norm(rest[costal][:, None, :] - rest[diaphragmatic][None, :, :], axis=2).min(axis=1)
-        self.strip = costal[gap <= self.RECESS_STRIP_M]
-        costal = costal[gap > self.RECESS_STRIP_M]
+        hilum = np.unique(np.concatenate(hilum))
         taken = np.union1d(costal, diaphragmatic)
-        mediastinal = np.setdiff1d(np.unique(np.concatenate(mediastinal + hilum)), taken)
+        mediastinal = np.setdiff1d(np.unique(np.concatenate(mediastinal + [hilum])), taken)
         # The face resting on the heart is carried by the blend, not bound: the tendon takes the heart down by
         # the full excursion while the chest wall beside it rises, and binding both would tear the lung's
         # anterior border; so it slides along the heart. Well away from the heart the face is anchored.
@@ -451,8 +458,14 @@ class LungCoupler:
         fixed = off_heart[clear > self.HEART_BAND_M]
         self.costal, self.diaphragmatic, self.fixed = costal, diaphragmatic, fixed
         self.costal_binding = SurfaceBinding.bind(rest[costal], wall, wall_rest, reach_m)
+        # The hila hold the bronchi and vessels: they never glide.
+        gliding = np.setdiff1d(fixed, hilum)
+        self.glide = PleuralSlide.build(
+            rest, self.mesh.faces, np.concatenate([costal, gliding]),
+            np.r_[np.ones(len(costal), dtype=bool), np.zeros(len(gliding), dtype=bool)], diaphragmatic,
+            np.concatenate(apex), wall, wall_rest, reach_m, self.GLIDE_BAND_M, self.GLIDE_STEP_M,
+            self.GLIDE_LONGEST_M, (float(self.costal_binding.offset.min()), float(self.costal_binding.offset.max())))
         self.floor_binding = SurfaceBinding.bind(rest[diaphragmatic], floor, floor_rest, reach_m)
-        self.strip_contact = SlidingContact(rest[self.strip], wall, wall_rest, reach_m)
         everything = np.concatenate([costal, diaphragmatic, fixed])
         self._order = np.argsort(everything, kind="stable")
         self.sponsors = everything[self._order]
@@ -463,21 +476,22 @@ class LungCoupler:
         self.blend = HarmonicBlend.solve(rest, self.mesh.faces, free, self.sponsors,
                                         [self.mesh.slice(i) for i in self.mesh.ids])
         self.base = rest
+        self.last_glide = np.zeros(len(self.glide.rows))
         self._deform = PressedDeform(self.body, self.mesh, material)
         self.last_result = None
 
     @property
     def wall_rows(self) -> np.ndarray:
-        """The wall carrier rows a step reads: the costal bindings' corners and the sliding strip's
-        candidate triangles."""
-        contact = self.strip_contact
-        return np.unique(np.concatenate([self.costal_binding.corners.ravel(),
-                                         contact.faces[contact.candidates].ravel()]))
+        """The wall carrier rows a step reads: the costal bindings' corners and the glide paths'."""
+        return np.union1d(self.costal_binding.corners.ravel(), self.glide.wall_rows)
 
     def targets(self, wall_positions: np.ndarray, floor_positions: np.ndarray) -> np.ndarray:
-        parts = np.vstack([self.costal_binding.follow(wall_positions), self.floor_binding.follow(floor_positions),
-                           self.mesh.vertices[self.fixed]])
-        return parts[self._order]
+        """Every sponsor's place (in ``sponsors`` order), the gliding band slid up its paths."""
+        pose = self.mesh.vertices.copy()
+        pose[self.costal] = self.costal_binding.follow(wall_positions)
+        pose[self.diaphragmatic] = self.floor_binding.follow(floor_positions)
+        self.last_glide = self.glide.place(pose, self.mesh.vertices, wall_positions)
+        return pose[self.sponsors]
 
     def step(self, wall_positions: np.ndarray, floor_positions: np.ndarray, presses=()) -> None:
         rest = self.mesh.vertices
@@ -486,7 +500,6 @@ class LungCoupler:
         base = rest.copy()
         base[self.sponsors] = targets
         base[self.free] += self.blend.motion(motion, len(self.free))
-        base[self.strip] = self.strip_contact.place(base[self.strip], wall_positions)
         self.base = base
         self.last_result = self._deform(self.sponsors, targets, base, presses)
         _relax(self.body, base, pressed=bool(presses))

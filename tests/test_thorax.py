@@ -109,6 +109,20 @@ def test_lungs_stay_against_the_moving_chest_wall(thorax, fraction):
     thorax.set_pattern("quiet")
 
 
+def test_below_frc_the_lungs_lower_faces_glide_up_the_pleura_and_above_it_they_hold(thorax):
+    # The dome rises past the sinking wall on expiration: the band above the lung's base slides up, most
+    # at the base; on inspiration the dome falls away and the bound pose already fits.
+    glide = thorax.lungs.glide
+    thorax.set_inspiration(-0.2)
+    rise = thorax.lungs.last_glide
+    assert (rise > 0).all() and rise.max() > 0.015
+    lowest = glide.taper > 0.9
+    assert rise[lowest].mean() > 2 * rise[glide.taper < 0.3].mean()
+    thorax.set_inspiration(0.3)
+    assert (thorax.lungs.last_glide == 0).all()
+    thorax.set_pattern("quiet")
+
+
 def _vertex_normals(vertices, faces):
     tri = vertices[faces]
     normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -160,11 +174,10 @@ def test_the_fold_detector_sees_a_fold_and_passes_a_bend():
     assert set(inverted_faces(grid, folded, faces).tolist()) == {8, 9}
 
 
-# Quiet breathing spans about f = 0 to 0.14 and a normal expiration reaches below FRC. Past f = 0.15 a few
-# faces still fold in the strip of lung between the rising wall and the falling dome at the costophrenic
-# recess; below f = -0.1 the rising tendon also squeezes the lung's face on the heart (issue 3). The
-# diaphragm holds through f = 0.3.
-@pytest.mark.parametrize("fraction", [-0.1, 0.0, 0.05, 0.1, 0.15])
+# Quiet breathing spans about f = 0 to 0.14 and a normal expiration reaches below FRC. Below f = -0.15 a
+# few faces still fold where the rising dome squeezes the lung against the heart and the anterior chest
+# wall; past f = 0.2, a few where the recess opens (issue 3). The diaphragm holds through f = 0.3.
+@pytest.mark.parametrize("fraction", [-0.15, -0.1, 0.0, 0.05, 0.1, 0.15, 0.2])
 def test_soft_organs_stay_closed_and_uninverted(thorax, fraction):
     thorax.set_inspiration(fraction)
     for organ_id in thorax.deformable_ids:
@@ -178,7 +191,7 @@ def test_soft_organs_stay_closed_and_uninverted(thorax, fraction):
     thorax.set_pattern("quiet")
 
 
-@pytest.mark.parametrize("fraction", [0.2, 0.3])
+@pytest.mark.parametrize("fraction", [0.3])
 def test_the_diaphragm_bends_without_folding_into_a_deep_breath(thorax, fraction):
     thorax.set_inspiration(fraction)
     organ = thorax.organs["diaphragm"]

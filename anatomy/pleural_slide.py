@@ -1,0 +1,186 @@
+"""The lungs' lower faces gliding up the pleura as the dome rises.
+
+Below FRC the tendon rises by up to 45 mm (residual volume) while the chest wall beside it sinks a few
+millimetres. A lung bound point for point to both would be crushed where they meet, in the costophrenic
+recess and beside the heart, and its triangles would fold over. In life the lung's base slides up the
+parietal pleura, out of the recess. So each lung vertex in a band above the diaphragmatic face slides,
+away from that face, by the dome's rise relative to the vertex's own carrier, tapering from the full rise
+at the face to none at the band's top.
+
+The slide runs along a path laid once on the lung's own rest surface, which is smooth where the ribbed
+wall is not (sliding on the wall itself collapses points onto the ribs' lower edges). The path follows the
+gradient of a harmonic field (0 on the diaphragmatic face, 1 at the apex), whose flow lines neither cross
+nor bunch. Every sample point on a costal vertex's path is bound to the wall like the costal face itself,
+so wherever the vertex slides it stays against the wall. Paths on the mediastinal face stay in place, as
+the mediastinum does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from .binding import CarrierSpace, SurfaceBinding, _barycentric, _follow
+from .geometry.meshing import edges_of
+from .geometry.spatial import TriangleIndex
+from .harmonic import harmonic_solve
+
+__all__ = ["PleuralSlide"]
+
+
+@dataclass(frozen=True)
+class PleuralSlide:
+    """Band vertices of a mesh and, for each, the path it slides along and what carries that path."""
+
+    rows: np.ndarray
+    """(B,) mesh rows of the sliding vertices."""
+    source: np.ndarray
+    """(B,) the diaphragmatic vertex nearest each (along the surface), whose rise drives it."""
+    taper: np.ndarray
+    """(B,) share of that rise each slides: 1 at the diaphragmatic face, 0 at the band's top."""
+    step_m: float
+    points: np.ndarray
+    """(B, K, 3) rest-space path samples, ``step_m`` apart; the first is the vertex's rest position."""
+    longest: np.ndarray
+    """(B,) the farthest a vertex may slide, in steps (a costal path ends where it leaves the wall)."""
+    carried: np.ndarray
+    """(C,) rows into ``rows`` of the wall-borne (costal) vertices; the others' paths stay put."""
+    corners: np.ndarray
+    """(C, K, 3) each costal path sample's wall triangle; ``weights`` and ``offset`` complete the binding."""
+    weights: np.ndarray
+    offset: np.ndarray
+
+    @staticmethod
+    def build(rest: np.ndarray, faces: np.ndarray, band: np.ndarray, carried: np.ndarray, floor: np.ndarray,
+              apex: np.ndarray, wall: CarrierSpace, wall_rest: np.ndarray, reach_m: float, band_m: float,
+              step_m: float, longest_m: float, offset_range: tuple[float, float]) -> PleuralSlide:
+        """``band``: candidate rows (those within ``band_m`` of ``floor`` along the surface slide);
+        ``carried``: a mask over ``band`` of the wall-borne ones; ``floor``: the diaphragmatic rows;
+        ``apex``: rows at the top of each closed part. Costal path samples keep within ``offset_range`` of
+        the wall (the costal face's own range at rest), so a path over a groove between ribs neither
+        sinks into the rib beside it nor leaves a gap."""
+        rest = np.asarray(rest, dtype=float)
+        faces = np.asarray(faces, dtype=np.int64)
+        band, floor, apex = (np.asarray(a, dtype=np.int64) for a in (band, floor, apex))
+        carried = np.asarray(carried, dtype=bool)
+        if carried.shape != band.shape:
+            raise ValueError(f"carried: expected a mask of shape {band.shape}, got {carried.shape}")
+        if np.intersect1d(band, floor).size:
+            raise ValueError("band and floor rows overlap: the diaphragmatic face does not slide")
+        edges = np.unique(np.sort(edges_of(faces), axis=1), axis=0)
+        distance, source = _surface_distance(rest, edges, floor)
+        inside = distance[band] < band_m
+        band, carried = band[inside], carried[inside]
+        direction = _uphill(rest, faces, edges, floor, np.setdiff1d(apex, floor))
+        samples = int(np.ceil(longest_m / step_m)) + 1
+        points = _paths(rest, faces, direction, rest[band], step_m, samples)
+        longest = np.full(len(band), samples - 1, dtype=np.int64)
+        on_wall = np.flatnonzero(carried)
+        index = TriangleIndex(wall_rest, wall.faces, cell=reach_m)
+        _, _, face = index.closest(points[on_wall].reshape(-1, 3), reach_m)
+        within = (face >= 0).reshape(len(on_wall), samples)
+        if len(on_wall) and not within[:, 0].all():
+            raise ValueError("a costal vertex has no wall within reach at rest")
+        # A path ends at its last sample within reach of the wall; later samples repeat it.
+        last = np.where(within.all(axis=1), samples - 1, np.argmin(within, axis=1) - 1)
+        longest[on_wall] = last
+        clipped = np.minimum(np.arange(samples)[None, :], longest[:, None])
+        points = np.take_along_axis(points, clipped[:, :, None], axis=1)
+        binding = SurfaceBinding.bind(points[on_wall].reshape(-1, 3), wall, wall_rest, reach_m)
+        return PleuralSlide(band, source[band], 1.0 - distance[band] / band_m, float(step_m), points, longest,
+                            on_wall, binding.corners.reshape(len(on_wall), samples, 3),
+                            binding.weights.reshape(len(on_wall), samples, 3),
+                            np.clip(binding.offset.reshape(len(on_wall), samples), *offset_range))
+
+    @property
+    def wall_rows(self) -> np.ndarray:
+        """The wall carrier rows :meth:`place` reads."""
+        return np.unique(self.corners.ravel())
+
+    def place(self, base: np.ndarray, rest: np.ndarray, wall_positions: np.ndarray) -> np.ndarray:
+        """Move the band's rows of ``base`` (the carrier pose, every row already at its bound place) along
+        their paths by the rise of their diaphragmatic source relative to them; returns the (B,) slides in
+        metres. Only a rise slides: as the dome falls the recess opens and the bound pose already fits."""
+        if base.shape != rest.shape or base.ndim != 2 or base.shape[1] != 3:
+            raise ValueError(f"base: expected shape {rest.shape} like rest, got {base.shape}")
+        rows = self.rows
+        rise = (base[self.source, 2] - rest[self.source, 2]) - (base[rows, 2] - rest[rows, 2])
+        slide = np.clip(self.taper * rise, 0.0, self.longest * self.step_m)
+        steps = slide / self.step_m
+        below = np.minimum(steps.astype(np.int64), self.points.shape[1] - 2)
+        along = (steps - below)[:, None]
+        every = np.arange(len(rows))
+        low, high = self.points[every, below], self.points[every, below + 1]
+        if len(self.carried):
+            wall = np.ascontiguousarray(wall_positions, dtype=np.float64)
+            if wall.ndim != 2 or wall.shape[1] != 3 or len(wall) <= self.corners.max():
+                raise ValueError(f"wall_positions: expected (N, 3) with N > {int(self.corners.max())}, "
+                                 f"got {wall.shape}")
+            c = self.carried
+            path, k = np.arange(len(c)), below[c]
+            corners = np.concatenate([self.corners[path, k], self.corners[path, k + 1]])
+            weights = np.concatenate([self.weights[path, k], self.weights[path, k + 1]])
+            offset = np.concatenate([self.offset[path, k], self.offset[path, k + 1]])
+            borne = np.empty((len(offset), 3))
+            _follow(wall, corners, weights, offset, borne)
+            low[c], high[c] = borne[:len(c)], borne[len(c):]
+        base[rows] = low + along * (high - low)
+        return slide
+
+
+def _surface_distance(rest: np.ndarray, edges: np.ndarray, sources: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Along-the-edges distance from the nearest of ``sources``, and which source that is."""
+    length = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
+    n = len(rest)
+    graph = coo_matrix((np.r_[length, length], (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
+                       shape=(n, n)).tocsr()
+    distance, _, source = dijkstra(graph, directed=False, indices=sources, min_only=True, return_predecessors=True)
+    return distance, source
+
+
+def _uphill(rest: np.ndarray, faces: np.ndarray, edges: np.ndarray, floor: np.ndarray, apex: np.ndarray) -> np.ndarray:
+    """Unit tangent per vertex up the harmonic field that is 0 on ``floor`` and 1 on ``apex``."""
+    fixed = np.concatenate([floor, apex])
+    free = np.setdiff1d(np.arange(len(rest)), fixed)
+    field = np.zeros(len(rest))
+    field[apex] = 1.0
+    field[free] = harmonic_solve(rest, faces, free, fixed, field[fixed][:, None])[:, 0]
+    a, b = edges[:, 0], edges[:, 1]
+    span = rest[b] - rest[a]
+    slope = ((field[b] - field[a]) / np.einsum("ij,ij->i", span, span))[:, None] * span
+    gradient = np.zeros_like(rest)
+    np.add.at(gradient, a, slope)
+    np.add.at(gradient, b, slope)
+    normal = _vertex_normals(rest, faces)
+    gradient -= np.einsum("ij,ij->i", gradient, normal)[:, None] * normal
+    return gradient / np.maximum(np.linalg.norm(gradient, axis=1, keepdims=True), 1e-12)
+
+
+def _paths(rest: np.ndarray, faces: np.ndarray, direction: np.ndarray, start: np.ndarray, step_m: float,
+           samples: int) -> np.ndarray:
+    """(P, samples, 3) points walked ``step_m`` at a time along ``direction`` (interpolated over the
+    triangle under each point) and put back on the surface each step."""
+    index = TriangleIndex(rest, faces, cell=max(4 * step_m, 1e-3))
+    points = np.empty((len(start), samples, 3))
+    points[:, 0] = at = start
+    for k in range(1, samples):
+        _, under, face = index.closest(at, 4 * step_m)
+        heading = np.einsum("pk,pkj->pj", _barycentric(under, index.triangles[face]), direction[faces[face]])
+        heading /= np.maximum(np.linalg.norm(heading, axis=1, keepdims=True), 1e-12)
+        _, at, face = index.closest(at + step_m * heading, 4 * step_m)
+        if (face < 0).any():
+            raise ValueError("a sliding path left the lung's surface")
+        points[:, k] = at
+    return points
+
+
+def _vertex_normals(rest: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    tri = rest[faces]
+    area_normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal = np.zeros_like(rest)
+    for corner in range(3):
+        np.add.at(normal, faces[:, corner], area_normal)
+    return normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)

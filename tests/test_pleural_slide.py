@@ -1,0 +1,129 @@
+"""The lungs' glide up the pleura (anatomy/pleural_slide.py), on a sphere inside a slightly larger wall."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from anatomy.binding import CarrierSpace, SurfaceBinding
+from anatomy.pleural_slide import PleuralSlide
+
+RADIUS = 0.1
+BAND = 0.08
+STEP = 0.002
+LONGEST = 0.03
+
+
+@pytest.fixture(scope="module")
+def scene():
+    lung = trimesh.creation.icosphere(subdivisions=4, radius=RADIUS)
+    rest = np.asarray(lung.vertices, dtype=float)
+    faces = np.asarray(lung.faces, dtype=np.int64)
+    # The wall is turned a little so that its corners do not line up with the lung's.
+    shell = trimesh.creation.icosphere(subdivisions=4, radius=RADIUS * 1.01)
+    turn = trimesh.transformations.rotation_matrix(0.05, [0.3, 0.5, 0.8])[:3, :3]
+    wall_rest = np.asarray(shell.vertices, dtype=float) @ turn.T
+    wall = CarrierSpace.of(["wall"], {"wall": wall_rest}, {"wall": np.asarray(shell.faces)})
+    floor = np.flatnonzero(rest[:, 2] < -0.07)
+    apex = np.flatnonzero(rest[:, 2] > 0.095)
+    band = np.setdiff1d(np.arange(len(rest)), np.union1d(floor, apex))
+    carried = rest[band, 0] > 0  # one side against the wall, the other on a still mediastinum
+    binding = SurfaceBinding.bind(rest[band[carried]], wall, wall_rest, 0.02)
+    glide = PleuralSlide.build(rest, faces, band, carried, floor, apex, wall, wall_rest, 0.02, BAND, STEP,
+                               LONGEST, (float(binding.offset.min()), float(binding.offset.max())))
+    return rest, faces, floor, wall, wall_rest, glide
+
+
+def bound_pose(scene, floor_rise=0.0, wall_shift=np.zeros(3)):
+    """The pose before the glide: the band where its carriers put it, the floor raised."""
+    rest, _, floor, wall, wall_rest, glide = scene
+    pose = rest.copy()
+    pose[floor, 2] += floor_rise
+    on_wall = glide.rows[glide.carried]
+    pose[on_wall] = SurfaceBinding.bind(rest[on_wall], wall, wall_rest, 0.02).follow(wall_rest + wall_shift)
+    return pose
+
+
+def test_the_band_is_the_surface_within_its_height_of_the_floor_and_tapers_from_it(scene):
+    rest, faces, floor, _, _, glide = scene
+    assert len(glide.rows) > 100
+    assert not np.intersect1d(glide.rows, floor).size
+    assert (glide.taper > 0).all() and (glide.taper <= 1).all()
+    # A band vertex one edge from the floor takes all but that edge's share of the band; the highest less.
+    edges = trimesh.Trimesh(rest, faces, process=False).edges_unique
+    touching = edges[np.isin(edges, floor).sum(axis=1) == 1]
+    length = np.linalg.norm(rest[touching[:, 0]] - rest[touching[:, 1]], axis=1)
+    next_to_floor = np.isin(glide.rows, touching.ravel())
+    assert next_to_floor.sum() > 10
+    assert glide.taper[next_to_floor].min() >= 1.0 - length.max() / BAND - 1e-12
+    highest = np.argmax(rest[glide.rows, 2])
+    assert glide.taper[highest] < glide.taper[next_to_floor].min()
+
+
+def test_with_the_floor_at_rest_nothing_glides_and_the_band_stays_where_its_carriers_put_it(scene):
+    rest, _, _, _, wall_rest, glide = scene
+    pose = bound_pose(scene)
+    before = pose.copy()
+    slide = glide.place(pose, rest, wall_rest)
+    assert slide.max() < 1e-15  # the carriers' rounding, not a slide
+    np.testing.assert_allclose(pose, before, atol=1e-12)
+
+
+def test_a_rising_floor_slides_the_band_up_its_surface_by_the_tapered_rise(scene):
+    rest, _, _, _, wall_rest, glide = scene
+    pose = bound_pose(scene, floor_rise=0.01)
+    start = pose[glide.rows].copy()
+    slide = glide.place(pose, rest, wall_rest)
+    np.testing.assert_allclose(slide, glide.taper * 0.01, atol=1e-15)
+    moved = pose[glide.rows] - start
+    assert (moved[:, 2] > 0).all(), "every band vertex goes up"
+    # Along its path, so by about the slide (paths bend with the sphere), and it stays on its surface:
+    # on the wall (offset by its rest gap) where wall-borne, on its own rest sphere elsewhere.
+    np.testing.assert_allclose(np.linalg.norm(moved, axis=1), slide, rtol=0.05, atol=2e-4)
+    radius = np.linalg.norm(pose[glide.rows], axis=1)
+    assert np.abs(radius - RADIUS).max() < 1e-3
+
+
+def test_a_falling_floor_slides_nothing(scene):
+    rest, _, _, _, wall_rest, glide = scene
+    pose = bound_pose(scene, floor_rise=-0.01)
+    before = pose.copy()
+    assert (glide.place(pose, rest, wall_rest) == 0).all()
+    np.testing.assert_allclose(pose, before, atol=1e-12)
+
+
+def test_the_glide_reads_the_rise_relative_to_each_vertex_own_carrier(scene):
+    # The floor and the wall rising together: nothing slides relative to the wall, which carries its
+    # vertices up with it; the still mediastinal side does slide.
+    rest, _, _, _, wall_rest, glide = scene
+    shift = np.array([0.0, 0.0, 0.005])
+    pose = bound_pose(scene, floor_rise=0.005, wall_shift=shift)
+    slide = glide.place(pose, rest, wall_rest + shift)
+    assert np.abs(slide[glide.carried]).max() < 1e-12
+    still = np.setdiff1d(np.arange(len(glide.rows)), glide.carried)
+    np.testing.assert_allclose(slide[still], glide.taper[still] * 0.005, atol=1e-15)
+    on_wall = glide.rows[glide.carried]
+    np.testing.assert_allclose(pose[on_wall], bound_pose(scene, 0.0, shift)[on_wall], atol=1e-12)
+
+
+def test_no_vertex_glides_past_the_end_of_its_path(scene):
+    rest, _, _, _, wall_rest, glide = scene
+    pose = bound_pose(scene, floor_rise=1.0)
+    slide = glide.place(pose, rest, wall_rest)
+    np.testing.assert_allclose(slide, np.minimum(glide.taper * 1.0, glide.longest * STEP))
+    assert slide.max() == pytest.approx(LONGEST, abs=STEP)
+    assert np.isfinite(pose).all()
+
+
+def test_wrong_shapes_are_refused_before_any_kernel(scene):
+    rest, faces, floor, wall, wall_rest, glide = scene
+    with pytest.raises(ValueError, match=r"base: expected shape"):
+        glide.place(rest[:-1].copy(), rest, wall_rest)
+    with pytest.raises(ValueError, match=r"wall_positions: expected \(N, 3\)"):
+        glide.place(rest.copy(), rest, wall_rest[:10])
+    band = glide.rows
+    with pytest.raises(ValueError, match=r"carried: expected a mask of shape"):
+        PleuralSlide.build(rest, faces, band, np.ones(3, dtype=bool), floor, np.array([0]), wall, wall_rest,
+                           0.02, BAND, STEP, LONGEST, (-0.01, 0.01))
+    with pytest.raises(ValueError, match=r"band and floor rows overlap"):
+        PleuralSlide.build(rest, faces, floor, np.ones(len(floor), dtype=bool), floor, np.array([0]), wall,
+                           wall_rest, 0.02, BAND, STEP, LONGEST, (-0.01, 0.01))
