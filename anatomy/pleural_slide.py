@@ -19,11 +19,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from .binding import CarrierSpace, SurfaceBinding, _barycentric, _follow
+from .binding import CarrierSpace, SurfaceBinding, _barycentric
 from .geometry.meshing import edges_of
 from .geometry.spatial import TriangleIndex
 from .harmonic import harmonic_solve
@@ -52,6 +53,8 @@ class PleuralSlide:
     """(C, K, 3) each costal path sample's wall triangle; ``weights`` and ``offset`` complete the binding."""
     weights: np.ndarray
     offset: np.ndarray
+    wall_path: np.ndarray
+    """(B,) each vertex's row into ``corners`` (-1 for a path that stays put)."""
 
     @staticmethod
     def build(rest: np.ndarray, faces: np.ndarray, band: np.ndarray, carried: np.ndarray, floor: np.ndarray,
@@ -90,10 +93,13 @@ class PleuralSlide:
         clipped = np.minimum(np.arange(samples)[None, :], longest[:, None])
         points = np.take_along_axis(points, clipped[:, :, None], axis=1)
         binding = SurfaceBinding.bind(points[on_wall].reshape(-1, 3), wall, wall_rest, reach_m)
-        return PleuralSlide(band, source[band], 1.0 - distance[band] / band_m, float(step_m), points, longest,
-                            on_wall, binding.corners.reshape(len(on_wall), samples, 3),
+        wall_path = np.full(len(band), -1, dtype=np.int64)
+        wall_path[on_wall] = np.arange(len(on_wall))
+        return PleuralSlide(band, source[band].astype(np.int64), 1.0 - distance[band] / band_m, float(step_m),
+                            points, longest, on_wall, binding.corners.reshape(len(on_wall), samples, 3),
                             binding.weights.reshape(len(on_wall), samples, 3),
-                            np.clip(binding.offset.reshape(len(on_wall), samples), *offset_range))
+                            np.ascontiguousarray(np.clip(binding.offset.reshape(len(on_wall), samples),
+                                                         *offset_range)), wall_path)
 
     @property
     def wall_rows(self) -> np.ndarray:
@@ -106,29 +112,56 @@ class PleuralSlide:
         metres. Only a rise slides: as the dome falls the recess opens and the bound pose already fits."""
         if base.shape != rest.shape or base.ndim != 2 or base.shape[1] != 3:
             raise ValueError(f"base: expected shape {rest.shape} like rest, got {base.shape}")
-        rows = self.rows
-        rise = (base[self.source, 2] - rest[self.source, 2]) - (base[rows, 2] - rest[rows, 2])
-        slide = np.clip(self.taper * rise, 0.0, self.longest * self.step_m)
-        steps = slide / self.step_m
-        below = np.minimum(steps.astype(np.int64), self.points.shape[1] - 2)
-        along = (steps - below)[:, None]
-        every = np.arange(len(rows))
-        low, high = self.points[every, below], self.points[every, below + 1]
-        if len(self.carried):
+        if self.wall_path.max(initial=-1) >= 0:
             wall = np.ascontiguousarray(wall_positions, dtype=np.float64)
             if wall.ndim != 2 or wall.shape[1] != 3 or len(wall) <= self.corners.max():
                 raise ValueError(f"wall_positions: expected (N, 3) with N > {int(self.corners.max())}, "
-                                 f"got {wall.shape}")
-            c = self.carried
-            path, k = np.arange(len(c)), below[c]
-            corners = np.concatenate([self.corners[path, k], self.corners[path, k + 1]])
-            weights = np.concatenate([self.weights[path, k], self.weights[path, k + 1]])
-            offset = np.concatenate([self.offset[path, k], self.offset[path, k + 1]])
-            borne = np.empty((len(offset), 3))
-            _follow(wall, corners, weights, offset, borne)
-            low[c], high[c] = borne[:len(c)], borne[len(c):]
-        base[rows] = low + along * (high - low)
+                                 f"got {np.shape(wall_positions)}")
+        else:
+            wall = np.zeros((0, 3))
+        if not base.flags.c_contiguous or base.dtype != np.float64:
+            raise ValueError("base: expected a C-contiguous float64 array (it is written in place)")
+        slide = np.empty(len(self.rows))
+        _glide(base, np.ascontiguousarray(rest, dtype=np.float64), self.rows, self.source, self.taper,
+               self.step_m, self.longest, self.points, self.wall_path, self.corners, self.weights, self.offset,
+               wall, slide)
         return slide
+
+
+@numba.njit(cache=True, nogil=True)
+def _glide(base, rest, rows, source, taper, step, longest, points, wall_path, corners, weights, offset, wall,
+           slide_out):
+    """Each band row: its slide (the tapered rise of its source relative to it, within its path) and its
+    place between the two path samples around that slide; a wall-borne sample is where the wall now
+    carries it. Rows and sources are disjoint, so each row reads only its own and its source's pose."""
+    last = points.shape[1] - 2
+    here = np.empty((2, 3))
+    for i in range(rows.shape[0]):
+        r, src = rows[i], source[i]
+        rise = (base[src, 2] - rest[src, 2]) - (base[r, 2] - rest[r, 2])
+        slide = min(max(taper[i] * rise, 0.0), longest[i] * step)
+        slide_out[i] = slide
+        steps = slide / step
+        k = min(int(steps), last)
+        along = steps - k
+        c = wall_path[i]
+        for j in range(2):
+            if c < 0:
+                for axis in range(3):
+                    here[j, axis] = points[i, k + j, axis]
+            else:
+                a, b, d = corners[c, k + j, 0], corners[c, k + j, 1], corners[c, k + j, 2]
+                e1x, e1y, e1z = wall[b, 0] - wall[a, 0], wall[b, 1] - wall[a, 1], wall[b, 2] - wall[a, 2]
+                e2x, e2y, e2z = wall[d, 0] - wall[a, 0], wall[d, 1] - wall[a, 1], wall[d, 2] - wall[a, 2]
+                nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+                length = np.sqrt(nx * nx + ny * ny + nz * nz)
+                scale = offset[c, k + j] / length if length > 0.0 else 0.0
+                w = weights[c, k + j]
+                here[j, 0] = w[0] * wall[a, 0] + w[1] * wall[b, 0] + w[2] * wall[d, 0] + scale * nx
+                here[j, 1] = w[0] * wall[a, 1] + w[1] * wall[b, 1] + w[2] * wall[d, 1] + scale * ny
+                here[j, 2] = w[0] * wall[a, 2] + w[1] * wall[b, 2] + w[2] * wall[d, 2] + scale * nz
+        for axis in range(3):
+            base[r, axis] = here[0, axis] + along * (here[1, axis] - here[0, axis])
 
 
 def _surface_distance(rest: np.ndarray, edges: np.ndarray, sources: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

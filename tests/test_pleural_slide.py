@@ -33,6 +33,27 @@ def scene():
     return rest, faces, floor, wall, wall_rest, glide
 
 
+def _place_twin(glide: PleuralSlide, base, rest, wall_positions):
+    """Numpy twin of the glide kernel."""
+    rows = glide.rows
+    rise = (base[glide.source, 2] - rest[glide.source, 2]) - (base[rows, 2] - rest[rows, 2])
+    slide = np.clip(glide.taper * rise, 0.0, glide.longest * glide.step_m)
+    steps = slide / glide.step_m
+    below = np.minimum(steps.astype(np.int64), glide.points.shape[1] - 2)
+    every = np.arange(len(rows))
+    low, high = glide.points[every, below].copy(), glide.points[every, below + 1].copy()
+    for end, sample in ((low, below), (high, below + 1)):
+        c = glide.carried
+        path, k = glide.wall_path[c], sample[c]
+        tri = wall_positions[glide.corners[path, k]]
+        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        end[c] = np.einsum("pk,pkj->pj", glide.weights[path, k], tri) + glide.offset[path, k][:, None] * normal
+    out = base.copy()
+    out[rows] = low + (steps - below)[:, None] * (high - low)
+    return out, slide
+
+
 def bound_pose(scene, floor_rise=0.0, wall_shift=np.zeros(3)):
     """The pose before the glide: the band where its carriers put it, the floor raised."""
     rest, _, floor, wall, wall_rest, glide = scene
@@ -83,6 +104,21 @@ def test_a_rising_floor_slides_the_band_up_its_surface_by_the_tapered_rise(scene
     assert np.abs(radius - RADIUS).max() < 1e-3
 
 
+def test_the_kernel_agrees_with_its_numpy_twin_on_a_moving_wall(scene):
+    rest, _, _, _, wall_rest, glide = scene
+    turn = trimesh.transformations.rotation_matrix(0.03, [1.0, 0.2, 0.0])[:3, :3]
+    shift = np.array([0.001, -0.002, 0.004])
+    moved_wall = wall_rest @ turn.T + shift
+    pose = bound_pose(scene, floor_rise=0.012)
+    on_wall = glide.rows[glide.carried]
+    pose[on_wall] = SurfaceBinding.bind(rest[on_wall], scene[3], wall_rest, 0.02).follow(moved_wall)
+    expected, expected_slide = _place_twin(glide, pose, rest, moved_wall)
+    slide = glide.place(pose, rest, moved_wall)
+    assert slide.max() > 0.005
+    np.testing.assert_allclose(slide, expected_slide, atol=1e-15)
+    np.testing.assert_allclose(pose, expected, atol=1e-14)
+
+
 def test_a_falling_floor_slides_nothing(scene):
     rest, _, _, _, wall_rest, glide = scene
     pose = bound_pose(scene, floor_rise=-0.01)
@@ -120,6 +156,8 @@ def test_wrong_shapes_are_refused_before_any_kernel(scene):
         glide.place(rest[:-1].copy(), rest, wall_rest)
     with pytest.raises(ValueError, match=r"wall_positions: expected \(N, 3\)"):
         glide.place(rest.copy(), rest, wall_rest[:10])
+    with pytest.raises(ValueError, match=r"base: expected a C-contiguous float64"):
+        glide.place(np.asfortranarray(rest), rest, wall_rest)
     band = glide.rows
     with pytest.raises(ValueError, match=r"carried: expected a mask of shape"):
         PleuralSlide.build(rest, faces, band, np.ones(3, dtype=bool), floor, np.array([0]), wall, wall_rest,
