@@ -1,18 +1,17 @@
-"""The lungs' lower faces gliding up the pleura as the dome rises.
+"""The lungs' costal faces gliding up the pleura as the dome rises.
 
 Below FRC the tendon rises by up to 45 mm (residual volume) while the chest wall beside it sinks a few
 millimetres. A lung bound point for point to both would be crushed where they meet, in the costophrenic
-recess and beside the heart, and its triangles would fold over. In life the lung's base slides up the
-parietal pleura, out of the recess. So each lung vertex in a band above the diaphragmatic face slides,
-away from that face, by the dome's rise relative to the vertex's own carrier, tapering from the full rise
-at the face to none at the band's top.
+recess, and its triangles would fold over. In life the lung's base slides up the parietal pleura, out of
+the recess. So each costal vertex in a band above the diaphragmatic face slides, away from that face, by
+the dome's rise relative to the wall under it, tapering from the full rise at the face to none at the
+band's top.
 
 The slide runs along a path laid once on the lung's own rest surface, which is smooth where the ribbed
 wall is not (sliding on the wall itself collapses points onto the ribs' lower edges). The path follows the
 gradient of a harmonic field (0 on the diaphragmatic face, 1 at the apex), whose flow lines neither cross
-nor bunch. Every sample point on a costal vertex's path is bound to the wall like the costal face itself,
-so wherever the vertex slides it stays against the wall. Paths on the mediastinal face stay in place, as
-the mediastinum does.
+nor bunch. Every sample point on a path is bound to the wall like the costal face itself, so wherever the
+vertex slides it stays against the wall.
 """
 
 from __future__ import annotations
@@ -34,7 +33,7 @@ __all__ = ["PleuralSlide"]
 
 @dataclass(frozen=True)
 class PleuralSlide:
-    """Band vertices of a mesh and, for each, the path it slides along and what carries that path."""
+    """Band vertices of a mesh, each with the path it slides along, every path sample bound to the wall."""
 
     rows: np.ndarray
     """(B,) mesh rows of the sliding vertices."""
@@ -46,60 +45,45 @@ class PleuralSlide:
     points: np.ndarray
     """(B, K, 3) rest-space path samples, ``step_m`` apart; the first is the vertex's rest position."""
     longest: np.ndarray
-    """(B,) the farthest a vertex may slide, in steps (a costal path ends where it leaves the wall)."""
-    carried: np.ndarray
-    """(C,) rows into ``rows`` of the wall-borne (costal) vertices; the others' paths stay put."""
+    """(B,) the farthest a vertex may slide, in steps (a path ends where it leaves the wall)."""
     corners: np.ndarray
-    """(C, K, 3) each costal path sample's wall triangle; ``weights`` and ``offset`` complete the binding."""
+    """(B, K, 3) each path sample's wall triangle; ``weights`` and ``offset`` complete the binding."""
     weights: np.ndarray
     offset: np.ndarray
-    wall_path: np.ndarray
-    """(B,) each vertex's row into ``corners`` (-1 for a path that stays put)."""
 
     @staticmethod
-    def build(rest: np.ndarray, faces: np.ndarray, band: np.ndarray, carried: np.ndarray, floor: np.ndarray,
-              apex: np.ndarray, wall: CarrierSpace, wall_rest: np.ndarray, reach_m: float, band_m: float,
-              step_m: float, longest_m: float, offset_range: tuple[float, float]) -> PleuralSlide:
-        """``band``: candidate rows (those within ``band_m`` of ``floor`` along the surface slide);
-        ``carried``: a mask over ``band`` of the wall-borne ones; ``floor``: the diaphragmatic rows;
-        ``apex``: rows at the top of each closed part. Costal path samples keep within ``offset_range`` of
-        the wall (the costal face's own range at rest), so a path over a groove between ribs neither
-        sinks into the rib beside it nor leaves a gap."""
+    def build(rest: np.ndarray, faces: np.ndarray, band: np.ndarray, floor: np.ndarray, apex: np.ndarray,
+              wall: CarrierSpace, wall_rest: np.ndarray, reach_m: float, band_m: float, step_m: float,
+              longest_m: float, offset_range: tuple[float, float]) -> PleuralSlide:
+        """``band``: candidate rows, wall-borne (those within ``band_m`` of ``floor`` along the surface
+        slide); ``floor``: the diaphragmatic rows; ``apex``: rows at the top of each closed part. Path
+        samples keep within ``offset_range`` of their wall triangle (the costal face's own range at rest),
+        so a path over a groove between ribs neither sinks into the rib beside it nor leaves a gap."""
         rest = np.asarray(rest, dtype=float)
         faces = np.asarray(faces, dtype=np.int64)
         band, floor, apex = (np.asarray(a, dtype=np.int64) for a in (band, floor, apex))
-        carried = np.asarray(carried, dtype=bool)
-        if carried.shape != band.shape:
-            raise ValueError(f"carried: expected a mask of shape {band.shape}, got {carried.shape}")
         if np.intersect1d(band, floor).size:
             raise ValueError("band and floor rows overlap: the diaphragmatic face does not slide")
         edges = np.unique(np.sort(edges_of(faces), axis=1), axis=0)
         distance, source = _surface_distance(rest, edges, floor)
-        inside = distance[band] < band_m
-        band, carried = band[inside], carried[inside]
+        band = band[distance[band] < band_m]
         direction = _uphill(rest, faces, edges, floor, np.setdiff1d(apex, floor))
         samples = int(np.ceil(longest_m / step_m)) + 1
         points = _paths(rest, faces, direction, rest[band], step_m, samples)
-        longest = np.full(len(band), samples - 1, dtype=np.int64)
-        on_wall = np.flatnonzero(carried)
         index = TriangleIndex(wall_rest, wall.faces, cell=reach_m)
-        _, _, face = index.closest(points[on_wall].reshape(-1, 3), reach_m)
-        within = (face >= 0).reshape(len(on_wall), samples)
-        if len(on_wall) and not within[:, 0].all():
-            raise ValueError("a costal vertex has no wall within reach at rest")
+        _, _, face = index.closest(points.reshape(-1, 3), reach_m)
+        within = (face >= 0).reshape(len(band), samples)
+        if not within[:, 0].all():
+            raise ValueError("a band vertex has no wall within reach at rest")
         # A path ends at its last sample within reach of the wall; later samples repeat it.
-        last = np.where(within.all(axis=1), samples - 1, np.argmin(within, axis=1) - 1)
-        longest[on_wall] = last
+        longest = np.where(within.all(axis=1), samples - 1, np.argmin(within, axis=1) - 1).astype(np.int64)
         clipped = np.minimum(np.arange(samples)[None, :], longest[:, None])
-        points = np.take_along_axis(points, clipped[:, :, None], axis=1)
-        binding = SurfaceBinding.bind(points[on_wall].reshape(-1, 3), wall, wall_rest, reach_m)
-        wall_path = np.full(len(band), -1, dtype=np.int64)
-        wall_path[on_wall] = np.arange(len(on_wall))
+        points = np.ascontiguousarray(np.take_along_axis(points, clipped[:, :, None], axis=1))
+        binding = SurfaceBinding.bind(points.reshape(-1, 3), wall, wall_rest, reach_m)
         return PleuralSlide(band, source[band].astype(np.int64), 1.0 - distance[band] / band_m, float(step_m),
-                            points, longest, on_wall, binding.corners.reshape(len(on_wall), samples, 3),
-                            binding.weights.reshape(len(on_wall), samples, 3),
-                            np.ascontiguousarray(np.clip(binding.offset.reshape(len(on_wall), samples),
-                                                         *offset_range)), wall_path)
+                            points, longest, binding.corners.reshape(len(band), samples, 3),
+                            binding.weights.reshape(len(band), samples, 3),
+                            np.ascontiguousarray(np.clip(binding.offset.reshape(len(band), samples), *offset_range)))
 
     @property
     def wall_rows(self) -> np.ndarray:
@@ -112,29 +96,24 @@ class PleuralSlide:
         metres. Only a rise slides: as the dome falls the recess opens and the bound pose already fits."""
         if base.shape != rest.shape or base.ndim != 2 or base.shape[1] != 3:
             raise ValueError(f"base: expected shape {rest.shape} like rest, got {base.shape}")
-        if self.wall_path.max(initial=-1) >= 0:
-            wall = np.ascontiguousarray(wall_positions, dtype=np.float64)
-            if wall.ndim != 2 or wall.shape[1] != 3 or len(wall) <= self.corners.max():
-                raise ValueError(f"wall_positions: expected (N, 3) with N > {int(self.corners.max())}, "
-                                 f"got {np.shape(wall_positions)}")
-        else:
-            wall = np.zeros((0, 3))
         if not base.flags.c_contiguous or base.dtype != np.float64:
             raise ValueError("base: expected a C-contiguous float64 array (it is written in place)")
+        wall = np.ascontiguousarray(wall_positions, dtype=np.float64)
+        if wall.ndim != 2 or wall.shape[1] != 3 or len(wall) <= self.corners.max(initial=-1):
+            raise ValueError(f"wall_positions: expected (N, 3) with N > {int(self.corners.max(initial=-1))}, "
+                             f"got {np.shape(wall_positions)}")
         slide = np.empty(len(self.rows))
         _glide(base, np.ascontiguousarray(rest, dtype=np.float64), self.rows, self.source, self.taper,
-               self.step_m, self.longest, self.points, self.wall_path, self.corners, self.weights, self.offset,
-               wall, slide)
+               self.step_m, self.longest, self.corners, self.weights, self.offset, wall, slide)
         return slide
 
 
 @numba.njit(cache=True, nogil=True)
-def _glide(base, rest, rows, source, taper, step, longest, points, wall_path, corners, weights, offset, wall,
-           slide_out):
+def _glide(base, rest, rows, source, taper, step, longest, corners, weights, offset, wall, slide_out):
     """Each band row: its slide (the tapered rise of its source relative to it, within its path) and its
-    place between the two path samples around that slide; a wall-borne sample is where the wall now
-    carries it. Rows and sources are disjoint, so each row reads only its own and its source's pose."""
-    last = points.shape[1] - 2
+    place between the two path samples around that slide, where the wall now carries them. Rows and
+    sources are disjoint, so each row reads only its own and its source's pose."""
+    last = corners.shape[1] - 2
     here = np.empty((2, 3))
     for i in range(rows.shape[0]):
         r, src = rows[i], source[i]
@@ -144,22 +123,17 @@ def _glide(base, rest, rows, source, taper, step, longest, points, wall_path, co
         steps = slide / step
         k = min(int(steps), last)
         along = steps - k
-        c = wall_path[i]
         for j in range(2):
-            if c < 0:
-                for axis in range(3):
-                    here[j, axis] = points[i, k + j, axis]
-            else:
-                a, b, d = corners[c, k + j, 0], corners[c, k + j, 1], corners[c, k + j, 2]
-                e1x, e1y, e1z = wall[b, 0] - wall[a, 0], wall[b, 1] - wall[a, 1], wall[b, 2] - wall[a, 2]
-                e2x, e2y, e2z = wall[d, 0] - wall[a, 0], wall[d, 1] - wall[a, 1], wall[d, 2] - wall[a, 2]
-                nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
-                length = np.sqrt(nx * nx + ny * ny + nz * nz)
-                scale = offset[c, k + j] / length if length > 0.0 else 0.0
-                w = weights[c, k + j]
-                here[j, 0] = w[0] * wall[a, 0] + w[1] * wall[b, 0] + w[2] * wall[d, 0] + scale * nx
-                here[j, 1] = w[0] * wall[a, 1] + w[1] * wall[b, 1] + w[2] * wall[d, 1] + scale * ny
-                here[j, 2] = w[0] * wall[a, 2] + w[1] * wall[b, 2] + w[2] * wall[d, 2] + scale * nz
+            a, b, d = corners[i, k + j, 0], corners[i, k + j, 1], corners[i, k + j, 2]
+            e1x, e1y, e1z = wall[b, 0] - wall[a, 0], wall[b, 1] - wall[a, 1], wall[b, 2] - wall[a, 2]
+            e2x, e2y, e2z = wall[d, 0] - wall[a, 0], wall[d, 1] - wall[a, 1], wall[d, 2] - wall[a, 2]
+            nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+            length = np.sqrt(nx * nx + ny * ny + nz * nz)
+            scale = offset[i, k + j] / length if length > 0.0 else 0.0
+            w = weights[i, k + j]
+            here[j, 0] = w[0] * wall[a, 0] + w[1] * wall[b, 0] + w[2] * wall[d, 0] + scale * nx
+            here[j, 1] = w[0] * wall[a, 1] + w[1] * wall[b, 1] + w[2] * wall[d, 1] + scale * ny
+            here[j, 2] = w[0] * wall[a, 2] + w[1] * wall[b, 2] + w[2] * wall[d, 2] + scale * nz
         for axis in range(3):
             base[r, axis] = here[0, axis] + along * (here[1, axis] - here[0, axis])
 

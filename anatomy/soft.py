@@ -403,8 +403,8 @@ class DiaphragmCoupler:
 class LungCoupler:
     """Both lungs in one body. Their costal faces are bound to the inner chest wall, their bases to the
     diaphragm; the hila and the mediastinal faces away from the heart stay anchored. Above the base, a
-    band of the costal and mediastinal faces glides up the pleura as the dome rises (:class:`PleuralSlide`),
-    out of the costophrenic recess and along the mediastinum. What lies between (the borders, the face on
+    band of the costal face glides up the pleura as the dome rises (:class:`PleuralSlide`), out of the
+    costophrenic recess. What lies between (the borders, the face on
     the heart, the lowest strip of the mediastinal face) is carried by the harmonic blend of the sponsors'
     motion (:class:`HarmonicBlend`); ChainMail measures from that carrier, so a stylus dent stays within
     the lung's limits and relaxes back to it."""
@@ -458,13 +458,10 @@ class LungCoupler:
         fixed = off_heart[clear > self.HEART_BAND_M]
         self.costal, self.diaphragmatic, self.fixed = costal, diaphragmatic, fixed
         self.costal_binding = SurfaceBinding.bind(rest[costal], wall, wall_rest, reach_m)
-        # The hila hold the bronchi and vessels: they never glide.
-        gliding = np.setdiff1d(fixed, hilum)
         self.glide = PleuralSlide.build(
-            rest, self.mesh.faces, np.concatenate([costal, gliding]),
-            np.r_[np.ones(len(costal), dtype=bool), np.zeros(len(gliding), dtype=bool)], diaphragmatic,
-            np.concatenate(apex), wall, wall_rest, reach_m, self.GLIDE_BAND_M, self.GLIDE_STEP_M,
-            self.GLIDE_LONGEST_M, (float(self.costal_binding.offset.min()), float(self.costal_binding.offset.max())))
+            rest, self.mesh.faces, costal, diaphragmatic, np.concatenate(apex), wall, wall_rest, reach_m,
+            self.GLIDE_BAND_M, self.GLIDE_STEP_M, self.GLIDE_LONGEST_M,
+            (float(self.costal_binding.offset.min()), float(self.costal_binding.offset.max())))
         self.floor_binding = SurfaceBinding.bind(rest[diaphragmatic], floor, floor_rest, reach_m)
         everything = np.concatenate([costal, diaphragmatic, fixed])
         self._order = np.argsort(everything, kind="stable")

@@ -26,10 +26,9 @@ def scene():
     floor = np.flatnonzero(rest[:, 2] < -0.07)
     apex = np.flatnonzero(rest[:, 2] > 0.095)
     band = np.setdiff1d(np.arange(len(rest)), np.union1d(floor, apex))
-    carried = rest[band, 0] > 0  # one side against the wall, the other on a still mediastinum
-    binding = SurfaceBinding.bind(rest[band[carried]], wall, wall_rest, 0.02)
-    glide = PleuralSlide.build(rest, faces, band, carried, floor, apex, wall, wall_rest, 0.02, BAND, STEP,
-                               LONGEST, (float(binding.offset.min()), float(binding.offset.max())))
+    binding = SurfaceBinding.bind(rest[band], wall, wall_rest, 0.02)
+    glide = PleuralSlide.build(rest, faces, band, floor, apex, wall, wall_rest, 0.02, BAND, STEP, LONGEST,
+                               (float(binding.offset.min()), float(binding.offset.max())))
     return rest, faces, floor, wall, wall_rest, glide
 
 
@@ -40,15 +39,13 @@ def _place_twin(glide: PleuralSlide, base, rest, wall_positions):
     slide = np.clip(glide.taper * rise, 0.0, glide.longest * glide.step_m)
     steps = slide / glide.step_m
     below = np.minimum(steps.astype(np.int64), glide.points.shape[1] - 2)
-    every = np.arange(len(rows))
-    low, high = glide.points[every, below].copy(), glide.points[every, below + 1].copy()
-    for end, sample in ((low, below), (high, below + 1)):
-        c = glide.carried
-        path, k = glide.wall_path[c], sample[c]
+    path = np.arange(len(rows))
+    low, high = np.empty((len(rows), 3)), np.empty((len(rows), 3))
+    for end, k in ((low, below), (high, below + 1)):
         tri = wall_positions[glide.corners[path, k]]
         normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-        end[c] = np.einsum("pk,pkj->pj", glide.weights[path, k], tri) + glide.offset[path, k][:, None] * normal
+        end[:] = np.einsum("pk,pkj->pj", glide.weights[path, k], tri) + glide.offset[path, k][:, None] * normal
     out = base.copy()
     out[rows] = low + (steps - below)[:, None] * (high - low)
     return out, slide
@@ -59,8 +56,7 @@ def bound_pose(scene, floor_rise=0.0, wall_shift=np.zeros(3)):
     rest, _, floor, wall, wall_rest, glide = scene
     pose = rest.copy()
     pose[floor, 2] += floor_rise
-    on_wall = glide.rows[glide.carried]
-    pose[on_wall] = SurfaceBinding.bind(rest[on_wall], wall, wall_rest, 0.02).follow(wall_rest + wall_shift)
+    pose[glide.rows] = SurfaceBinding.bind(rest[glide.rows], wall, wall_rest, 0.02).follow(wall_rest + wall_shift)
     return pose
 
 
@@ -97,8 +93,7 @@ def test_a_rising_floor_slides_the_band_up_its_surface_by_the_tapered_rise(scene
     np.testing.assert_allclose(slide, glide.taper * 0.01, atol=1e-15)
     moved = pose[glide.rows] - start
     assert (moved[:, 2] > 0).all(), "every band vertex goes up"
-    # Along its path, so by about the slide (paths bend with the sphere), and it stays on its surface:
-    # on the wall (offset by its rest gap) where wall-borne, on its own rest sphere elsewhere.
+    # Along its path, so by about the slide (paths bend with the sphere), and it stays against the wall.
     np.testing.assert_allclose(np.linalg.norm(moved, axis=1), slide, rtol=0.05, atol=2e-4)
     radius = np.linalg.norm(pose[glide.rows], axis=1)
     assert np.abs(radius - RADIUS).max() < 1e-3
@@ -110,8 +105,7 @@ def test_the_kernel_agrees_with_its_numpy_twin_on_a_moving_wall(scene):
     shift = np.array([0.001, -0.002, 0.004])
     moved_wall = wall_rest @ turn.T + shift
     pose = bound_pose(scene, floor_rise=0.012)
-    on_wall = glide.rows[glide.carried]
-    pose[on_wall] = SurfaceBinding.bind(rest[on_wall], scene[3], wall_rest, 0.02).follow(moved_wall)
+    pose[glide.rows] = SurfaceBinding.bind(rest[glide.rows], scene[3], wall_rest, 0.02).follow(moved_wall)
     expected, expected_slide = _place_twin(glide, pose, rest, moved_wall)
     slide = glide.place(pose, rest, moved_wall)
     assert slide.max() > 0.005
@@ -127,18 +121,17 @@ def test_a_falling_floor_slides_nothing(scene):
     np.testing.assert_allclose(pose, before, atol=1e-12)
 
 
-def test_the_glide_reads_the_rise_relative_to_each_vertex_own_carrier(scene):
-    # The floor and the wall rising together: nothing slides relative to the wall, which carries its
-    # vertices up with it; the still mediastinal side does slide.
+def test_the_glide_reads_the_rise_relative_to_the_wall(scene):
+    # The floor and the wall rising together: nothing slides, the wall carries the band up with it.
     rest, _, _, _, wall_rest, glide = scene
     shift = np.array([0.0, 0.0, 0.005])
     pose = bound_pose(scene, floor_rise=0.005, wall_shift=shift)
     slide = glide.place(pose, rest, wall_rest + shift)
-    assert np.abs(slide[glide.carried]).max() < 1e-12
-    still = np.setdiff1d(np.arange(len(glide.rows)), glide.carried)
-    np.testing.assert_allclose(slide[still], glide.taper[still] * 0.005, atol=1e-15)
-    on_wall = glide.rows[glide.carried]
-    np.testing.assert_allclose(pose[on_wall], bound_pose(scene, 0.0, shift)[on_wall], atol=1e-12)
+    assert np.abs(slide).max() < 1e-12
+    np.testing.assert_allclose(pose[glide.rows], bound_pose(scene, 0.0, shift)[glide.rows], atol=1e-12)
+    # The floor rising 5 mm past the risen wall slides the band by the tapered 5 mm.
+    pose = bound_pose(scene, floor_rise=0.01, wall_shift=shift)
+    np.testing.assert_allclose(glide.place(pose, rest, wall_rest + shift), glide.taper * 0.005, atol=1e-15)
 
 
 def test_no_vertex_glides_past_the_end_of_its_path(scene):
@@ -158,10 +151,6 @@ def test_wrong_shapes_are_refused_before_any_kernel(scene):
         glide.place(rest.copy(), rest, wall_rest[:10])
     with pytest.raises(ValueError, match=r"base: expected a C-contiguous float64"):
         glide.place(np.asfortranarray(rest), rest, wall_rest)
-    band = glide.rows
-    with pytest.raises(ValueError, match=r"carried: expected a mask of shape"):
-        PleuralSlide.build(rest, faces, band, np.ones(3, dtype=bool), floor, np.array([0]), wall, wall_rest,
-                           0.02, BAND, STEP, LONGEST, (-0.01, 0.01))
     with pytest.raises(ValueError, match=r"band and floor rows overlap"):
-        PleuralSlide.build(rest, faces, floor, np.ones(len(floor), dtype=bool), floor, np.array([0]), wall,
-                           wall_rest, 0.02, BAND, STEP, LONGEST, (-0.01, 0.01))
+        PleuralSlide.build(rest, faces, floor, floor, np.array([0]), wall, wall_rest, 0.02, BAND, STEP, LONGEST,
+                           (-0.01, 0.01))

@@ -98,7 +98,7 @@ def test_nan_from_the_lungs_bindings_holds_the_lungs_while_the_rest_breathes(tho
     assert min(moved(others, snapshot(thorax, *others)).values()) > 1e-4
     warnings = records(logging.WARNING)
     assert len(warnings) == 1
-    assert warnings[0].getMessage().startswith("lungs: ValueError: sliding contact: ")
+    assert warnings[0].getMessage().startswith("lungs: ValueError: targets must be finite; row 0 is [nan, nan, nan]")
     assert not records(logging.INFO)
 
     recover(thorax)
