@@ -411,8 +411,9 @@ class LungCoupler:
 
     #: The lowest strip of each mediastinal face (above the lung's diaphragmatic face) is left free.
     SLIDING_STRIP_M = 0.04
-    #: Width of the free band between the part of the mediastinal face on the heart and the anchored rest.
-    HEART_BAND_M = 0.04
+    #: Width of the free band between the part of the mediastinal face on the heart and the anchored rest:
+    #: the tendon lifts the face on the heart by up to 50 mm (residual volume), and a narrower band folds.
+    HEART_BAND_M = 0.08
     #: Height (along the surface, from the diaphragmatic face) of the band that glides as the dome rises:
     #: narrower bands squeeze the recess into folds at residual volume, wider ones climb past the wall.
     GLIDE_BAND_M = 0.075
