@@ -327,14 +327,14 @@ class DiaphragmCoupler:
         self.body.set_material(tendon, RIGID)
         attached = {carrier: np.asarray(ix, dtype=np.int64) for carrier, ix in organ.attachments.items()}
         taken = set(tendon.tolist())
-        self.groups: list[tuple[str, np.ndarray, VertexFollower | None]] = []
+        self.groups: list[tuple[str, np.ndarray, SurfaceBinding | None]] = []
         for carrier, indices in attached.items():
             indices = np.array([i for i in indices.tolist() if i not in taken], dtype=np.int64)
             taken.update(indices.tolist())
             if not len(indices):
                 continue
             deforms = organs[carrier].group == "cartilages"
-            follower = VertexFollower(organ.vertices[indices], organs[carrier].vertices) if deforms else None
+            follower = _surface_follower(organ.vertices[indices], organs[carrier]) if deforms else None
             self.groups.append((carrier, indices, follower))
         self.tendon = tendon
         self._deform = PressedDeform(self.body, self.mesh, material, locked=tendon)
@@ -504,6 +504,13 @@ class LungCoupler:
 
     def positions(self) -> dict[str, np.ndarray]:
         return self.mesh.split(self.body.positions)
+
+
+def _surface_follower(points: np.ndarray, carrier: Organ) -> SurfaceBinding:
+    # Bound to the carrier's triangles, not offset from its nearest vertex, so the points turn with a
+    # cartilage as it bends (the margin on cartilage 7 rises 36 mm at TLC and tilts with it).
+    space = CarrierSpace.of([carrier.id], {carrier.id: carrier.vertices}, {carrier.id: carrier.faces})
+    return SurfaceBinding.bind(points, space, carrier.vertices, 0.03)
 
 
 def _within(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, distance_m: float) -> np.ndarray:
