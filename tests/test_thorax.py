@@ -109,6 +109,18 @@ def test_lungs_stay_against_the_moving_chest_wall(thorax, fraction):
     thorax.set_pattern("quiet")
 
 
+@pytest.mark.parametrize("fraction", [-0.31, 1.0])
+def test_the_cartilages_and_intercostal_sheets_never_fold_from_residual_volume_to_tlc(thorax, fraction):
+    thorax.set_inspiration(fraction)
+    for organ_id in thorax.deformable_ids:
+        organ = thorax.organs[organ_id]
+        if organ.group not in ("cartilages", "intercostals"):
+            continue
+        flipped = inverted_faces(organ.vertices, thorax.positions(organ_id), organ.faces)
+        assert not len(flipped), f"{organ_id}: {len(flipped)} triangles inverted at f={fraction}"
+    thorax.set_pattern("quiet")
+
+
 def test_below_frc_the_lungs_lower_faces_glide_up_the_pleura_and_above_it_they_hold(thorax):
     # The dome rises past the sinking wall on expiration: the band above the lung's base slides up, most
     # at the base; on inspiration the dome falls away and the bound pose already fits.
@@ -176,7 +188,7 @@ def test_the_fold_detector_sees_a_fold_and_passes_a_bend():
 
 # Quiet breathing spans about f = 0 to 0.14 and a normal expiration reaches below FRC. Below f = -0.15 a
 # few faces still fold where the rising dome squeezes the lung against the heart and the anterior chest
-# wall; past f = 0.2, a few where the recess opens (issue 3). The diaphragm holds through f = 0.3.
+# wall; past f = 0.2, a few where the recess opens (issue 3). The diaphragm holds through f = 0.6.
 @pytest.mark.parametrize("fraction", [-0.15, -0.1, 0.0, 0.05, 0.1, 0.15, 0.2])
 def test_soft_organs_stay_closed_and_uninverted(thorax, fraction):
     thorax.set_inspiration(fraction)
@@ -191,7 +203,7 @@ def test_soft_organs_stay_closed_and_uninverted(thorax, fraction):
     thorax.set_pattern("quiet")
 
 
-@pytest.mark.parametrize("fraction", [0.3])
+@pytest.mark.parametrize("fraction", [0.3, 0.45, 0.6])
 def test_the_diaphragm_bends_without_folding_into_a_deep_breath(thorax, fraction):
     thorax.set_inspiration(fraction)
     organ = thorax.organs["diaphragm"]
