@@ -404,10 +404,10 @@ class LungCoupler:
     """Both lungs in one body. Their costal faces are bound to the inner chest wall, their bases to the
     diaphragm; the hila and the mediastinal faces away from the heart stay anchored. Above the base, a
     band of the costal face glides up the pleura as the dome rises (:class:`PleuralSlide`), out of the
-    costophrenic recess. What lies between (the borders, the face on
-    the heart, the lowest strip of the mediastinal face) is carried by the harmonic blend of the sponsors'
-    motion (:class:`HarmonicBlend`); ChainMail measures from that carrier, so a stylus dent stays within
-    the lung's limits and relaxes back to it."""
+    costophrenic recess. What lies between (the borders, the face on the heart, the lowest strip of the
+    mediastinal face) is carried by the harmonic blend of the sponsors' motion (:class:`HarmonicBlend`);
+    ChainMail measures from that carrier, so a stylus dent stays within the lung's limits and relaxes
+    back to it."""
 
     #: The lowest strip of each mediastinal face (above the lung's diaphragmatic face) is left free.
     SLIDING_STRIP_M = 0.04
