@@ -89,7 +89,8 @@ def _inner_wall(thorax: Thorax) -> TriangleIndex:
     return TriangleIndex(np.vstack(vertices), np.vstack(faces), cell=0.01)
 
 
-@pytest.mark.parametrize("fraction", [-0.2, 0.0, 0.15, 0.3])
+# Below f = -0.2 a few costal vertices beside the heart's notch read up to 2.5 mm past the wall (issue 3).
+@pytest.mark.parametrize("fraction", [-0.2, 0.0, 0.15, 0.3, 0.6, 1.0])
 def test_lungs_stay_against_the_moving_chest_wall(thorax, fraction):
     thorax.set_inspiration(fraction)
     wall = _inner_wall(thorax)
