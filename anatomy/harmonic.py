@@ -76,12 +76,17 @@ class LinearMap:
 
 
 def harmonic_solve(rest: np.ndarray, faces: np.ndarray, free: np.ndarray, fixed: np.ndarray,
-                   values: np.ndarray, extra_edges: np.ndarray | None = None) -> np.ndarray:
+                   values: np.ndarray, extra_edges: np.ndarray | None = None,
+                   vertical_gain: float = 0.0) -> np.ndarray:
     """(len(free), k) harmonic values at ``free`` given ``values`` (len(fixed), k) at ``fixed``.
 
     ``free`` and ``fixed`` are disjoint vertex indices; ``extra_edges`` (E, 2) join vertices no face joins
     (struts between separate meshes). A free vertex joined to no fixed vertex through free ones (an island)
-    has no defined value; it is an error, not a silent zero."""
+    has no defined value; it is an error, not a silent zero. ``vertical_gain`` g makes an edge conduct
+    ``1 + g cos²`` times more, cos the cosine of its angle with the vertical, so values spread further up
+    and down than sideways."""
+    if not np.isfinite(vertical_gain) or vertical_gain < 0:
+        raise ValueError(f"vertical_gain: expected a finite number >= 0, got {vertical_gain}")
     rest = np.asarray(rest, dtype=float)
     free = np.asarray(free, dtype=np.int64)
     fixed = np.asarray(fixed, dtype=np.int64)
@@ -91,7 +96,9 @@ def harmonic_solve(rest: np.ndarray, faces: np.ndarray, free: np.ndarray, fixed:
     if np.intersect1d(free, fixed).size:
         raise ValueError("free and fixed vertices overlap")
     edges = _edges(faces, extra_edges)
-    conductance = 1.0 / np.maximum(np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1), 1e-9)
+    span = rest[edges[:, 1]] - rest[edges[:, 0]]
+    length = np.maximum(np.linalg.norm(span, axis=1), 1e-9)
+    conductance = (1.0 + vertical_gain * (span[:, 2] / length) ** 2) / length
     a = np.concatenate([edges[:, 0], edges[:, 1]])
     b = np.concatenate([edges[:, 1], edges[:, 0]])
     g = np.concatenate([conductance, conductance])
@@ -150,8 +157,9 @@ class HarmonicBlend:
 
     @staticmethod
     def solve(rest: np.ndarray, faces: np.ndarray, free: np.ndarray, sponsors: np.ndarray,
-              parts: Sequence[slice]) -> HarmonicBlend:
-        """``parts``: each organ's slice of the vertex rows (no edge crosses from one to another)."""
+              parts: Sequence[slice], vertical_gain: float = 0.0) -> HarmonicBlend:
+        """``parts``: each organ's slice of the vertex rows (no edge crosses from one to another);
+        ``vertical_gain`` as in :func:`harmonic_solve`."""
         bordering_all = _bordering(faces, free, sponsors)
         sponsor_row = np.full(len(rest), -1, dtype=np.int64)
         sponsor_row[sponsors] = np.arange(len(sponsors))
@@ -162,7 +170,8 @@ class HarmonicBlend:
             free_rows.append(here)
             sponsor_rows.append(sponsor_row[bordering])
             identity = np.eye(len(bordering))
-            weights.append(LinearMap.of(harmonic_solve(rest, faces, free[here], bordering, identity)))
+            weights.append(LinearMap.of(harmonic_solve(rest, faces, free[here], bordering, identity,
+                                                       vertical_gain=vertical_gain)))
         return HarmonicBlend(tuple(free_rows), tuple(sponsor_rows), tuple(weights))
 
     def motion(self, sponsor_motion: np.ndarray, n_free: int) -> np.ndarray:

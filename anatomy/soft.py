@@ -420,6 +420,10 @@ class LungCoupler:
     #: Spacing of the glide paths' samples, and the farthest a vertex glides (the dome rises 45 mm).
     GLIDE_STEP_M = 0.002
     GLIDE_LONGEST_M = 0.06
+    #: The free regions' blend conducts this much more along the vertical (see :func:`harmonic_solve`): the
+    #: dome pushes the lung's face on the heart up as a column, where an even blend let the almost still
+    #: costal borders around that face pin it, and its lowest rows overtook the rows above.
+    VERTICAL_GAIN = 30.0
     #: The top of each lung (the apex) within this of its highest point anchors the glide paths' field.
     APEX_M = 0.015
 
@@ -472,7 +476,7 @@ class LungCoupler:
         free = np.setdiff1d(np.arange(len(rest)), self.sponsors)
         self.free = free
         self.blend = HarmonicBlend.solve(rest, self.mesh.faces, free, self.sponsors,
-                                        [self.mesh.slice(i) for i in self.mesh.ids])
+                                        [self.mesh.slice(i) for i in self.mesh.ids], self.VERTICAL_GAIN)
         self.base = rest
         self.last_glide = np.zeros(len(self.glide.rows))
         self._deform = PressedDeform(self.body, self.mesh, material)

@@ -118,6 +118,38 @@ def test_the_solve_meets_its_boundary_values_and_the_discrete_laplace_equation()
     np.testing.assert_allclose(field[free], total[free] / weight[free, None], atol=1e-12)
 
 
+def test_a_vertical_gain_carries_a_pushing_floor_further_up_and_still_solves_its_laplace_equation():
+    # The sheet stood upright (x, z): its bottom edge pushes (1), its sides and top hold (0).
+    rest, faces, free, _, _ = _sheet()
+    upright = rest[:, [0, 2, 1]]
+    n = 12
+    row = np.arange(len(rest)) // n
+    fixed = np.setdiff1d(np.arange(len(rest)), free)
+    values = (row[fixed] == 0).astype(float)[:, None]
+    even = harmonic_solve(upright, faces, free, fixed, values)
+    np.testing.assert_array_equal(harmonic_solve(upright, faces, free, fixed, values, vertical_gain=0.0), even)
+    tall = harmonic_solve(upright, faces, free, fixed, values, vertical_gain=30.0)
+    # Every free value rises (more of the push reaches it), and the field still keeps between its bounds.
+    assert (tall[:, 0] > even[:, 0]).all() and tall.max() < 1.0 and tall.min() > 0.0
+    centre = np.flatnonzero(free == 5 * n + 5)[0]
+    assert tall[centre, 0] > 1.5 * even[centre, 0]  # 0.49 of the push against 0.30
+    # The weighted-mean property holds with the vertical conductances.
+    from anatomy.geometry.meshing import edges_of
+    edges = edges_of(faces)
+    span = upright[edges[:, 1]] - upright[edges[:, 0]]
+    length = np.linalg.norm(span, axis=1)
+    g = (1.0 + 30.0 * (span[:, 2] / length) ** 2) / length
+    field = np.zeros(len(rest))
+    field[fixed], field[free] = values[:, 0], tall[:, 0]
+    total, weight = np.zeros(len(rest)), np.zeros(len(rest))
+    for a, b in ((0, 1), (1, 0)):
+        np.add.at(total, edges[:, a], g * field[edges[:, b]])
+        np.add.at(weight, edges[:, a], g)
+    np.testing.assert_allclose(field[free], total[free] / weight[free], atol=1e-12)
+    with pytest.raises(ValueError, match=r"vertical_gain: expected a finite number >= 0, got -1.0"):
+        harmonic_solve(upright, faces, free, fixed, values, vertical_gain=-1.0)
+
+
 def test_bad_harmonic_systems_are_refused_with_the_reason():
     rest, faces, free, left, right = _sheet()
     fixed = np.concatenate([left, right])
