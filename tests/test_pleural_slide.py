@@ -51,12 +51,13 @@ def _place_twin(glide: PleuralSlide, base, rest, wall_positions):
     return out, slide
 
 
-def bound_pose(scene, floor_rise=0.0, wall_shift=np.zeros(3)):
+def bound_pose(scene, floor_rise=0.0, wall_shift=(0.0, 0.0, 0.0)):
     """The pose before the glide: the band where its carriers put it, the floor raised."""
     rest, _, floor, wall, wall_rest, glide = scene
     pose = rest.copy()
     pose[floor, 2] += floor_rise
-    pose[glide.rows] = SurfaceBinding.bind(rest[glide.rows], wall, wall_rest, 0.02).follow(wall_rest + wall_shift)
+    moved_wall = wall_rest + np.asarray(wall_shift)
+    pose[glide.rows] = SurfaceBinding.bind(rest[glide.rows], wall, wall_rest, 0.02).follow(moved_wall)
     return pose
 
 
