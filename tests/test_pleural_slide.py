@@ -144,6 +144,33 @@ def test_no_vertex_glides_past_the_end_of_its_path(scene):
     assert np.isfinite(pose).all()
 
 
+def test_a_path_ends_where_it_leaves_the_wall(scene):
+    # A wall that stops at z = -0.02: paths climbing past it end at their last sample within reach.
+    rest, faces, floor, _, wall_rest, _ = scene
+    shell = trimesh.creation.icosphere(subdivisions=4, radius=RADIUS * 1.01)
+    low = np.asarray(shell.faces)[(wall_rest[np.asarray(shell.faces)][:, :, 2] < -0.02).all(axis=1)]
+    wall = CarrierSpace.of(["wall"], {"wall": wall_rest}, {"wall": low})
+    index_reach = 0.005
+    band = np.flatnonzero((rest[:, 2] >= -0.07) & (rest[:, 2] < -0.03))
+    band = np.setdiff1d(band, floor)
+    binding = SurfaceBinding.bind(rest[band], wall, wall_rest, index_reach)
+    glide = PleuralSlide.build(rest, faces, band, floor, np.flatnonzero(rest[:, 2] > 0.095), wall, wall_rest,
+                               index_reach, BAND, STEP, LONGEST, (float(binding.offset.min()),
+                                                                  float(binding.offset.max())))
+    ends = glide.points[np.arange(len(glide.rows)), glide.longest]
+    assert (glide.longest < glide.points.shape[1] - 1).any(), "some paths run off the wall's top"
+    # Every sample up to a path's end is within reach of the wall; the samples after it repeat the end.
+    assert ends[:, 2].max() < -0.02 + index_reach + 1e-9
+    for k in range(glide.points.shape[1]):
+        past = glide.longest < k
+        np.testing.assert_array_equal(glide.points[past, k], ends[past])
+    pose = rest.copy()
+    pose[floor, 2] += 0.05
+    pose[glide.rows] = binding.follow(wall_rest)[np.searchsorted(band, glide.rows)]
+    slide = glide.place(pose, rest, wall_rest)
+    assert (slide <= glide.longest * STEP + 1e-15).all() and (slide == glide.longest * STEP).any()
+
+
 def test_wrong_shapes_are_refused_before_any_kernel(scene):
     rest, faces, floor, wall, wall_rest, glide = scene
     with pytest.raises(ValueError, match=r"base: expected shape"):
