@@ -113,19 +113,23 @@ def _barycentric(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
+def _bound_point(positions, corners, weights, offset):
+    """(x, y, z): the barycentric point ``weights`` on triangle ``corners`` plus ``offset`` along its unit
+    normal (a degenerate triangle gives no normal, and its point sits on it)."""
+    a, b, c = corners[0], corners[1], corners[2]
+    e1x, e1y, e1z = positions[b, 0] - positions[a, 0], positions[b, 1] - positions[a, 1], positions[b, 2] - positions[a, 2]
+    e2x, e2y, e2z = positions[c, 0] - positions[a, 0], positions[c, 1] - positions[a, 1], positions[c, 2] - positions[a, 2]
+    nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+    length = np.sqrt(nx * nx + ny * ny + nz * nz)
+    scale = offset / length if length > 0.0 else 0.0
+    x = weights[0] * positions[a, 0] + weights[1] * positions[b, 0] + weights[2] * positions[c, 0] + scale * nx
+    y = weights[0] * positions[a, 1] + weights[1] * positions[b, 1] + weights[2] * positions[c, 1] + scale * ny
+    z = weights[0] * positions[a, 2] + weights[1] * positions[b, 2] + weights[2] * positions[c, 2] + scale * nz
+    return x, y, z
+
+
+@numba.njit(cache=True, nogil=True)
 def _follow(positions, corners, weights, offset, out):
-    """Each bound point: its barycentric point on its triangle plus its offset along the unit normal (a
-    degenerate triangle gives no normal, and its point sits on it)."""
+    """Each bound point where its triangle now carries it."""
     for p in range(corners.shape[0]):
-        a, b, c = corners[p, 0], corners[p, 1], corners[p, 2]
-        e1x, e1y, e1z = positions[b, 0] - positions[a, 0], positions[b, 1] - positions[a, 1], positions[b, 2] - positions[a, 2]
-        e2x, e2y, e2z = positions[c, 0] - positions[a, 0], positions[c, 1] - positions[a, 1], positions[c, 2] - positions[a, 2]
-        nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
-        length = np.sqrt(nx * nx + ny * ny + nz * nz)
-        scale = offset[p] / length if length > 0.0 else 0.0
-        for axis in range(3):
-            out[p, axis] = (weights[p, 0] * positions[a, axis] + weights[p, 1] * positions[b, axis]
-                            + weights[p, 2] * positions[c, axis])
-        out[p, 0] += scale * nx
-        out[p, 1] += scale * ny
-        out[p, 2] += scale * nz
+        out[p, 0], out[p, 1], out[p, 2] = _bound_point(positions, corners[p], weights[p], offset[p])

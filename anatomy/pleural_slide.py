@@ -23,8 +23,8 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from .binding import CarrierSpace, SurfaceBinding, _barycentric
-from .geometry.meshing import edges_of
+from .binding import CarrierSpace, SurfaceBinding, _barycentric, _bound_point
+from .geometry.meshing import edges_of, vertex_normals
 from .geometry.spatial import TriangleIndex
 from .harmonic import harmonic_solve
 
@@ -124,16 +124,8 @@ def _glide(base, rest, rows, source, taper, step, longest, corners, weights, off
         k = min(int(steps), last)
         along = steps - k
         for j in range(2):
-            a, b, d = corners[i, k + j, 0], corners[i, k + j, 1], corners[i, k + j, 2]
-            e1x, e1y, e1z = wall[b, 0] - wall[a, 0], wall[b, 1] - wall[a, 1], wall[b, 2] - wall[a, 2]
-            e2x, e2y, e2z = wall[d, 0] - wall[a, 0], wall[d, 1] - wall[a, 1], wall[d, 2] - wall[a, 2]
-            nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
-            length = np.sqrt(nx * nx + ny * ny + nz * nz)
-            scale = offset[i, k + j] / length if length > 0.0 else 0.0
-            w = weights[i, k + j]
-            here[j, 0] = w[0] * wall[a, 0] + w[1] * wall[b, 0] + w[2] * wall[d, 0] + scale * nx
-            here[j, 1] = w[0] * wall[a, 1] + w[1] * wall[b, 1] + w[2] * wall[d, 1] + scale * ny
-            here[j, 2] = w[0] * wall[a, 2] + w[1] * wall[b, 2] + w[2] * wall[d, 2] + scale * nz
+            here[j, 0], here[j, 1], here[j, 2] = _bound_point(wall, corners[i, k + j], weights[i, k + j],
+                                                              offset[i, k + j])
         for axis in range(3):
             base[r, axis] = here[0, axis] + along * (here[1, axis] - here[0, axis])
 
@@ -141,9 +133,7 @@ def _glide(base, rest, rows, source, taper, step, longest, corners, weights, off
 def _surface_distance(rest: np.ndarray, edges: np.ndarray, sources: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Along-the-edges distance from the nearest of ``sources``, and which source that is."""
     length = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
-    n = len(rest)
-    graph = coo_matrix((np.r_[length, length], (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
-                       shape=(n, n)).tocsr()
+    graph = coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(len(rest), len(rest))).tocsr()
     distance, _, source = dijkstra(graph, directed=False, indices=sources, min_only=True, return_predecessors=True)
     return distance, source
 
@@ -161,7 +151,7 @@ def _uphill(rest: np.ndarray, faces: np.ndarray, edges: np.ndarray, floor: np.nd
     gradient = np.zeros_like(rest)
     np.add.at(gradient, a, slope)
     np.add.at(gradient, b, slope)
-    normal = _vertex_normals(rest, faces)
+    normal = vertex_normals(rest, faces)
     gradient -= np.einsum("ij,ij->i", gradient, normal)[:, None] * normal
     return gradient / np.maximum(np.linalg.norm(gradient, axis=1, keepdims=True), 1e-12)
 
@@ -182,12 +172,3 @@ def _paths(rest: np.ndarray, faces: np.ndarray, direction: np.ndarray, start: np
             raise ValueError("a sliding path left the lung's surface")
         points[:, k] = at
     return points
-
-
-def _vertex_normals(rest: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    tri = rest[faces]
-    area_normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normal = np.zeros_like(rest)
-    for corner in range(3):
-        np.add.at(normal, faces[:, corner], area_normal)
-    return normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
