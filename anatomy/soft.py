@@ -23,6 +23,7 @@ from .geometry.spatial import TriangleIndex
 from .harmonic import HarmonicBlend, RigidGroupBlend
 from .organ import Organ
 from .pleural_slide import PleuralSlide
+from .rigid_rows import RigidRows
 
 __all__ = [
     "DEFAULT_MATERIALS",
@@ -222,6 +223,10 @@ class CartilageCoupler:
         self.sponsors = self.sponsors[order]
         carrier_of_sponsor = np.array(carriers)[order]
         self.carrier_rows = [(str(c), np.flatnonzero(carrier_of_sponsor == c)) for c in np.unique(carrier_of_sponsor)]
+        # The ends ride rigidly on their bones: posed in one pass, in sponsor order.
+        self._ends = RigidRows.of([(carrier, self.mesh.vertices[self.sponsors[rows]])
+                                   for carrier, rows in self.carrier_rows])
+        self._end_order = np.argsort(np.concatenate([rows for _, rows in self.carrier_rows]), kind="stable")
         # The breathing carrier: the harmonic field of the rib and sternal ends' motion (each end rigid with
         # its bone), across the struts too, so a cartilage bends evenly between its ends; ChainMail measures
         # from it, as it does for the diaphragm and the lungs.
@@ -233,9 +238,7 @@ class CartilageCoupler:
 
     def step(self, poses: Mapping[str, RigidPose]) -> None:
         rest = self.mesh.vertices
-        targets = np.empty((len(self.sponsors), 3))
-        for carrier, rows in self.carrier_rows:
-            targets[rows] = poses[carrier].apply(rest[self.sponsors[rows]])
+        targets = self._ends.pose(poses)[self._end_order]
         base = rest.copy()
         base[self.free] += self.blend.motion([poses[carrier] for carrier, _ in self.carrier_rows], np.zeros((0, 3)))
         base[self.sponsors] = targets
@@ -282,9 +285,10 @@ class SheetSkins:
         # Edge vertices on bones turn with their bone's pose; those on cartilages keep their offset from the
         # nearest cartilage vertex. Both are gathered in one step each, not one per carrier (49 of them).
         bending = np.array([organs[c].group == "cartilages" for c in carriers])
-        self.rigid_carriers = tuple(str(c) for c in np.unique(carriers[~bending]))
+        rigid_carriers = tuple(str(c) for c in np.unique(carriers[~bending]))
         self.rigid_rows = np.flatnonzero(~bending)
-        self.rigid_pose_of = np.searchsorted(self.rigid_carriers, carriers[~bending])
+        bone_of_row = np.searchsorted(rigid_carriers, carriers[~bending]).astype(np.int64)
+        self.on_bones = RigidRows(rigid_carriers, bone_of_row, np.ascontiguousarray(self.rest_edge[self.rigid_rows]))
         self.cartilage_ids = tuple(str(c) for c in np.unique(carriers[bending]))
         self.bending_rows = np.flatnonzero(bending)
         # Rows into the cartilages' vertices stacked in cartilage_ids order, each on its own cartilage.
@@ -301,9 +305,7 @@ class SheetSkins:
 
     def positions(self, poses: Mapping[str, RigidPose], deformable: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         edge = np.empty_like(self.rest_edge)
-        rotation = np.stack([poses[c].rotation for c in self.rigid_carriers])[self.rigid_pose_of]
-        translation = np.stack([poses[c].translation for c in self.rigid_carriers])[self.rigid_pose_of]
-        edge[self.rigid_rows] = np.einsum("pij,pj->pi", rotation, self.rest_edge[self.rigid_rows]) + translation
+        edge[self.rigid_rows] = self.on_bones.pose(poses)
         if self.cartilage_ids:
             stacked = np.vstack([deformable[c] for c in self.cartilage_ids])
             edge[self.bending_rows] = stacked[self.cartilage_nearest] + self.cartilage_offset

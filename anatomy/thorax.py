@@ -40,6 +40,7 @@ from .containment import OrganGuard
 from .ids import rib_id
 from .measure import enclosed_volume
 from .organ import Organ
+from .rigid_rows import RigidRows
 from .rotations import rotation_matrix_from_vector, rotation_vector
 from .soft import DEFAULT_MATERIALS, CartilageCoupler, DiaphragmCoupler, LungCoupler, Press, SheetSkins
 
@@ -102,11 +103,19 @@ class Thorax:
         # The lungs read only the wall vertices their bindings and sliding strip touch; posing just those
         # spares most of the ribs' vertices every frame, and the rest stay NaN so a stray read fails loudly.
         needed = self.lungs.wall_rows
-        self._wall_rows = {}
+        bone_rows, bone_points = [], []
+        self._wall_soft_rows = {}
         for k, organ_id in enumerate(self._wall.ids):
             start, stop = self._wall.offsets[k], self._wall.offsets[k + 1]
             rows = needed[(needed >= start) & (needed < stop)]
-            self._wall_rows[organ_id] = (rows, rows - start)
+            if organ_id in self.rigid_ids:
+                bone_rows.append(rows)
+                bone_points.append((organ_id, self.organs[organ_id].vertices[rows - start]))
+            else:
+                self._wall_soft_rows[organ_id] = (rows, rows - start)
+        self._wall_bones = RigidRows.of(bone_points)
+        self._wall_bone_rows = np.concatenate(bone_rows) if bone_rows else np.zeros(0, dtype=np.int64)
+        self._wall_positions = np.full((int(self._wall.offsets[-1]), 3), np.nan)
         # Each soft body's step is guarded: a failure in one holds that organ and the rest breathes on.
         self._guards = {organ: OrganGuard(organ, coupler, log) for organ, coupler in
                         (("cartilages", self.cartilages), ("diaphragm", self.diaphragm), ("lungs", self.lungs))}
@@ -254,10 +263,11 @@ class Thorax:
         deformable["diaphragm"] = guards["diaphragm"].positions()
         anchor = tendon.apply(self._heart_anchor)
         poses["heart"] = RigidPose(np.eye(3), anchor - self._heart_anchor)
-        wall = np.full((int(self._wall.offsets[-1]), 3), np.nan)
-        for organ_id, (rows, local) in self._wall_rows.items():
-            wall[rows] = (poses[organ_id].apply(self.organs[organ_id].vertices[local]) if organ_id in poses
-                          else deformable[organ_id][local])
+        # One buffer, rewritten in the same rows every frame; the rows no binding reads stay NaN.
+        wall = self._wall_positions
+        wall[self._wall_bone_rows] = self._wall_bones.pose(poses)
+        for organ_id, (rows, local) in self._wall_soft_rows.items():
+            wall[rows] = deformable[organ_id][local]
         guards["lungs"].step(wall, deformable["diaphragm"], [p for p in presses if p.organ_id != "diaphragm"])
         deformable.update(guards["lungs"].positions())
         self._poses = poses
