@@ -317,8 +317,11 @@ class DiaphragmCoupler:
     """The diaphragm: a rigid central tendon driven down (and tilted when one side lags), the costal margin
     on the lower ribs, cartilages and xiphoid, the crura on the spine, and muscle deforming between."""
 
-    #: Share of the mean descent the tendon's front is spared (it hinges down at the back).
-    PITCH_SHARE = 0.6
+    #: Share of the mean descent the tendon's front is spared (it hinges down at the back): the front sinks
+    #: by a fifth of the mean. The posterior diaphragm moves most in life, the anterior least (MRI in 10 men:
+    #: Takazakura et al. 2004, J Magn Reson Imaging 19:605). At 0.6 the front sank 27 mm at TLC while
+    #: cartilage 7 rose 36 mm, and the muscle between them folded from f = 0.7 up.
+    PITCH_SHARE = 0.8
 
     def __init__(self, organ: Organ, organs: Mapping[str, Organ], material: Material) -> None:
         self.organ = organ

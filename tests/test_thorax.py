@@ -187,10 +187,10 @@ def test_the_fold_detector_sees_a_fold_and_passes_a_bend():
     assert set(inverted_faces(grid, folded, faces).tolist()) == {8, 9}
 
 
-# Quiet breathing spans about f = 0 to 0.14 and a normal expiration reaches below FRC. From f = -0.15 down
-# a few faces fold where the rising dome squeezes the lung's thin anterior edge against the chest wall and
-# its face on the heart; from f = 0.45 up, a few where the recess opens (issue 3). The diaphragm holds
-# through f = 0.6.
+# Quiet breathing spans about f = 0 to 0.14 and a normal expiration reaches below FRC. From f = -0.2 down
+# a few lung faces fold where the rising dome squeezes the lung's thin anterior edge against the chest wall
+# and its face on the heart; from f = 0.36 to 0.86, one or two where the left lung's base leaves the wall
+# (issue 3). The diaphragm holds from residual volume to TLC.
 @pytest.mark.parametrize("fraction", [-0.1, 0.0, 0.05, 0.1, 0.15, 0.2, 0.3])
 def test_soft_organs_stay_closed_and_uninverted(thorax, fraction):
     thorax.set_inspiration(fraction)
@@ -205,8 +205,8 @@ def test_soft_organs_stay_closed_and_uninverted(thorax, fraction):
     thorax.set_pattern("quiet")
 
 
-@pytest.mark.parametrize("fraction", [0.45, 0.6])
-def test_the_diaphragm_bends_without_folding_into_a_deep_breath(thorax, fraction):
+@pytest.mark.parametrize("fraction", [-0.31, -0.2, 0.45, 0.6, 0.8, 1.0])
+def test_the_diaphragm_bends_without_folding_from_residual_volume_to_tlc(thorax, fraction):
     thorax.set_inspiration(fraction)
     organ = thorax.organs["diaphragm"]
     flipped = inverted_faces(organ.vertices, thorax.positions("diaphragm"), organ.faces)
