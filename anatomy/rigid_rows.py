@@ -1,9 +1,9 @@
 """Points carried by rigid bones, posed together in one kernel.
 
-Every frame the lungs read some 5,600 inner chest-wall vertices that belong to twenty bones, and the
-costal cartilages' ends ride on 27. Posing each bone's points with its own small product costs a Python
-round trip per bone (about 0.25 ms a frame for the wall alone); one pass over all the points costs a
-tenth of that.
+Every frame the lungs read some 5,600 inner chest-wall vertices on the ribs and sternum, and the costal
+cartilages' ends ride on 26 bones. Posing each bone's points with its own small product costs a Python
+round trip per bone (0.23 ms a frame for the wall alone); one pass over all the wall's points costs
+0.03 ms.
 """
 
 from __future__ import annotations
