@@ -100,7 +100,7 @@ class Thorax:
         self._floor = CarrierSpace.of(["diaphragm"], rest, faces)
         self.lungs = LungCoupler(self.organs, self._wall, self._wall.stack(rest), self._floor,
                                  self._floor.stack(rest), self.organs["heart"], chosen["lungs"], BINDING_REACH_M)
-        # The lungs read only the wall vertices their bindings and sliding strip touch; posing just those
+        # The lungs read only the wall vertices their bindings and glide paths touch; posing just those
         # spares most of the ribs' vertices every frame, and the rest stay NaN so a stray read fails loudly.
         needed = self.lungs.wall_rows
         bone_rows, bone_points = [], []
