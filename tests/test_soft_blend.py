@@ -100,6 +100,22 @@ def test_the_rigid_group_form_equals_dense_weights_on_the_sponsors_motion():
     np.testing.assert_allclose(blend.motion(poses, loose_motion), dense, atol=1e-12)
 
 
+def _assert_neighbour_mean(rest, faces, field, free, vertical_gain: float = 0.0) -> None:
+    """Each free value of ``field`` (N, k) is the mean of its neighbours' weighted by the edges'
+    conductances, (1 + vertical_gain cos²) / length, written out here independently of the solver."""
+    from anatomy.geometry.meshing import edges_of
+
+    edges = edges_of(faces)
+    span = rest[edges[:, 1]] - rest[edges[:, 0]]
+    length = np.linalg.norm(span, axis=1)
+    g = (1.0 + vertical_gain * (span[:, 2] / length) ** 2) / length
+    total, weight = np.zeros_like(field), np.zeros(len(rest))
+    for a, b in ((0, 1), (1, 0)):
+        np.add.at(total, edges[:, a], g[:, None] * field[edges[:, b]])
+        np.add.at(weight, edges[:, a], g)
+    np.testing.assert_allclose(field[free], total[free] / weight[free, None], atol=1e-12)
+
+
 def test_the_solve_meets_its_boundary_values_and_the_discrete_laplace_equation():
     rest, faces, free, left, right = _sheet()
     fixed = np.concatenate([left, right])
@@ -107,15 +123,7 @@ def test_the_solve_meets_its_boundary_values_and_the_discrete_laplace_equation()
     solved = harmonic_solve(rest, faces, free, fixed, values)
     field = np.zeros((len(rest), 2))
     field[fixed], field[free] = values, solved
-    # Each free value is the conductance-weighted mean of its neighbours'.
-    from anatomy.geometry.meshing import edges_of
-    edges = edges_of(faces)
-    g = 1.0 / np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
-    total, weight = np.zeros_like(field), np.zeros(len(rest))
-    for a, b in ((0, 1), (1, 0)):
-        np.add.at(total, edges[:, a], g[:, None] * field[edges[:, b]])
-        np.add.at(weight, edges[:, a], g)
-    np.testing.assert_allclose(field[free], total[free] / weight[free, None], atol=1e-12)
+    _assert_neighbour_mean(rest, faces, field, free)
 
 
 def test_a_vertical_gain_carries_a_pushing_floor_further_up_and_still_solves_its_laplace_equation():
@@ -134,18 +142,9 @@ def test_a_vertical_gain_carries_a_pushing_floor_further_up_and_still_solves_its
     centre = np.flatnonzero(free == 5 * n + 5)[0]
     assert tall[centre, 0] > 1.5 * even[centre, 0]  # 0.49 of the push against 0.30
     # The weighted-mean property holds with the vertical conductances.
-    from anatomy.geometry.meshing import edges_of
-    edges = edges_of(faces)
-    span = upright[edges[:, 1]] - upright[edges[:, 0]]
-    length = np.linalg.norm(span, axis=1)
-    g = (1.0 + 30.0 * (span[:, 2] / length) ** 2) / length
-    field = np.zeros(len(rest))
-    field[fixed], field[free] = values[:, 0], tall[:, 0]
-    total, weight = np.zeros(len(rest)), np.zeros(len(rest))
-    for a, b in ((0, 1), (1, 0)):
-        np.add.at(total, edges[:, a], g * field[edges[:, b]])
-        np.add.at(weight, edges[:, a], g)
-    np.testing.assert_allclose(field[free], total[free] / weight[free], atol=1e-12)
+    field = np.zeros((len(rest), 1))
+    field[fixed], field[free] = values, tall
+    _assert_neighbour_mean(upright, faces, field, free, vertical_gain=30.0)
     with pytest.raises(ValueError, match=r"vertical_gain: expected a finite number >= 0, got -1.0"):
         harmonic_solve(upright, faces, free, fixed, values, vertical_gain=-1.0)
 
@@ -176,7 +175,6 @@ def test_a_free_island_is_an_error_not_a_silent_zero():
     fixed = np.concatenate([left, right])
     with pytest.raises(ValueError, match=r"144 free vertices \(first: vertex 144\) are joined to no sponsor"):
         harmonic_solve(both_rest, both_faces, np.concatenate([free, island]), fixed, np.zeros((len(fixed), 1)))
-
 
 
 def test_a_linear_map_is_the_same_product_stored_sparse_or_dense():
