@@ -6,6 +6,7 @@ import trimesh
 
 from anatomy.binding import CarrierSpace, SurfaceBinding
 from anatomy.pleural_slide import PleuralSlide
+from tests.test_binding import _follow_twin
 
 RADIUS = 0.1
 BAND = 0.08
@@ -40,12 +41,13 @@ def _place_twin(glide: PleuralSlide, base, rest, wall_positions):
     steps = slide / glide.step_m
     below = np.minimum(steps.astype(np.int64), glide.points.shape[1] - 2)
     path = np.arange(len(rows))
-    low, high = np.empty((len(rows), 3)), np.empty((len(rows), 3))
-    for end, k in ((low, below), (high, below + 1)):
-        tri = wall_positions[glide.corners[path, k]]
-        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-        end[:] = np.einsum("pk,pkj->pj", glide.weights[path, k], tri) + glide.offset[path, k][:, None] * normal
+
+    def sample(k):
+        """The binding of each path's k-th sample, for the bound-point twin in test_binding."""
+        return SurfaceBinding(glide.corners[path, k], glide.weights[path, k], glide.offset[path, k],
+                              np.zeros(len(rows)))
+
+    low, high = (_follow_twin(sample(k), wall_positions) for k in (below, below + 1))
     out = base.copy()
     out[rows] = low + (steps - below)[:, None] * (high - low)
     return out, slide
