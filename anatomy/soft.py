@@ -344,6 +344,14 @@ class DiaphragmCoupler:
         self.tendon = tendon
         self._deform = PressedDeform(self.body, self.mesh, material, locked=tendon)
         self.sponsors = np.concatenate([tendon] + [g[1] for g in self.groups])
+        # Rows of each margin group in the sponsors; the groups on bones are posed in one pass.
+        ends = np.cumsum([len(tendon)] + [len(indices) for _, indices, _ in self.groups])
+        self._group_rows = [np.arange(ends[k], ends[k + 1]) for k in range(len(self.groups))]
+        on_bones = [k for k, (_, _, follower) in enumerate(self.groups) if follower is None]
+        self._on_bones = RigidRows.of([(self.groups[k][0], organ.vertices[self.groups[k][1]])
+                                       for k in on_bones])
+        self._on_bone_rows = (np.concatenate([self._group_rows[k] for k in on_bones]) if on_bones
+                              else np.zeros(0, dtype=np.int64))
         # The breathing carrier (the base ChainMail measures from): the harmonic field of the sponsors'
         # motion (the tendon's, the margin's), so the flattening of the domes is not read as shear and the
         # muscle bends evenly instead of folding where the tendon comes close to its attachment (behind
@@ -384,15 +392,16 @@ class DiaphragmCoupler:
     def step(self, tendon: RigidPose, poses: Mapping[str, RigidPose], deformable: Mapping[str, np.ndarray],
              presses=()):
         rest = self.organ.vertices
-        rim_targets, loose_motion = [], []
-        for carrier, indices, follower in self.groups:
-            if follower is None:
-                rim_targets.append(poses.get(carrier, IDENTITY).apply(rest[indices]))
-            else:
-                rim_targets.append(follower.follow(deformable[carrier]))
-                loose_motion.append(rim_targets[-1] - rest[indices])
-        targets = np.vstack([tendon.apply(rest[self.tendon])] + rim_targets)
-        group_poses = [tendon] + [poses.get(carrier, IDENTITY) for carrier in self.rigid_carriers]
+        bone_poses = {carrier: poses.get(carrier, IDENTITY) for carrier in self.rigid_carriers}
+        targets = np.empty((len(self.sponsors), 3))
+        targets[:len(self.tendon)] = tendon.apply(rest[self.tendon])
+        targets[self._on_bone_rows] = self._on_bones.pose(bone_poses)
+        loose_motion = []
+        for (carrier, indices, follower), rows in zip(self.groups, self._group_rows):
+            if follower is not None:
+                targets[rows] = follower.follow(deformable[carrier])
+                loose_motion.append(targets[rows] - rest[indices])
+        group_poses = [tendon] + [bone_poses[carrier] for carrier in self.rigid_carriers]
         base = rest.copy()
         base[self.free] += self.blend.motion(group_poses, np.vstack(loose_motion) if loose_motion else
                                              np.zeros((0, 3)))
