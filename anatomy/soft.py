@@ -416,18 +416,21 @@ class DiaphragmCoupler:
 
 class LungCoupler:
     """Both lungs in one body. Their costal faces are bound to the inner chest wall, their bases to the
-    diaphragm; the hila and the mediastinal faces away from the heart stay anchored. Above the base, a
-    band of the costal face glides up the pleura as the dome rises (:class:`PleuralSlide`), out of the
-    costophrenic recess. What lies between (the borders, the face on the heart, the lowest strip of the
-    mediastinal face) is carried by the harmonic blend of the sponsors' motion (:class:`HarmonicBlend`);
+    diaphragm and their faces on the heart to the heart (the "floor" carrier space holds the diaphragm
+    and the heart); the hila and the mediastinal faces away from the heart stay anchored. Above the
+    base, a band of the costal face glides up the pleura as the dome rises (:class:`PleuralSlide`), out
+    of the costophrenic recess. What lies between (the borders, a band around the face on the heart, the
+    lowest strip of the mediastinal face) is carried by the harmonic blend of the sponsors' motion (:class:`HarmonicBlend`);
     ChainMail measures from that carrier, so a stylus dent stays within the lung's limits and relaxes
     back to it."""
 
     #: The lowest strip of each mediastinal face (above the lung's diaphragmatic face) is left free.
     SLIDING_STRIP_M = 0.04
     #: Width of the free band between the part of the mediastinal face on the heart and the anchored rest:
-    #: the tendon lifts the face on the heart by up to 50 mm (residual volume), and a narrower band folds.
+    #: the heart lifts the face on it by up to 30 mm (residual volume), and a narrower band folds.
     HEART_BAND_M = 0.08
+    #: The face on the heart within this of the costal face is free, not bound to the heart (see __init__).
+    HEART_FREE_NEAR_WALL_M = 0.02
     #: Height (along the surface, from the diaphragmatic face) of the band that glides as the dome rises:
     #: narrower bands squeeze the recess into folds at residual volume, wider ones climb past the wall.
     GLIDE_BAND_M = 0.075
@@ -466,15 +469,21 @@ class LungCoupler:
         hilum = np.unique(np.concatenate(hilum))
         taken = np.union1d(costal, diaphragmatic)
         mediastinal = np.setdiff1d(np.unique(np.concatenate(mediastinal + [hilum])), taken)
-        # The face resting on the heart is carried by the blend, not bound: the tendon takes the heart down by
-        # the full excursion while the chest wall beside it rises, and binding both would tear the lung's
-        # anterior border; so it slides along the heart. Well away from the heart the face is anchored.
+        # The face resting on the heart is bound to it (the heart deforms with the diaphragm, see
+        # anatomy.heart_motion), with a free band around it; well away from the heart the face is anchored.
         near_heart = _within(heart.vertices, heart.faces, rest[mediastinal], 0.004)
         on_heart = mediastinal[near_heart]
         off_heart = mediastinal[~near_heart]
         clear = np.linalg.norm(rest[off_heart][:, None, :] - rest[on_heart][None, :, :], axis=2).min(axis=1) \
             if len(on_heart) else np.full(len(off_heart), np.inf)
         fixed = off_heart[clear > self.HEART_BAND_M]
+        # Near the chest wall the face on the heart is left to the blend: the anterior border there lies
+        # between the sternum, which sinks at residual volume, and the heart, which rises; bound to both it
+        # was crushed and folded.
+        if len(on_heart) and len(costal):
+            from_wall = np.linalg.norm(rest[on_heart][:, None, :] - rest[costal][None, :, :], axis=2).min(axis=1)
+            on_heart = on_heart[from_wall > self.HEART_FREE_NEAR_WALL_M]
+        self.on_heart = on_heart
         self.costal, self.diaphragmatic, self.fixed = costal, diaphragmatic, fixed
         self.costal_binding = SurfaceBinding.bind(rest[costal], wall, wall_rest, reach_m)
         self.glide = PleuralSlide.build(
@@ -482,7 +491,8 @@ class LungCoupler:
             self.GLIDE_BAND_M, self.GLIDE_STEP_M, self.GLIDE_LONGEST_M,
             (float(self.costal_binding.offset.min()), float(self.costal_binding.offset.max())))
         self.floor_binding = SurfaceBinding.bind(rest[diaphragmatic], floor, floor_rest, reach_m)
-        everything = np.concatenate([costal, diaphragmatic, fixed])
+        self.heart_binding = SurfaceBinding.bind(rest[on_heart], floor, floor_rest, reach_m)
+        everything = np.concatenate([costal, diaphragmatic, on_heart, fixed])
         self._order = np.argsort(everything, kind="stable")
         self.sponsors = everything[self._order]
         # The free vertices' carrier: the harmonic blend of the sponsors' motion, so the breathing shape never
@@ -506,6 +516,7 @@ class LungCoupler:
         pose = self.mesh.vertices.copy()
         pose[self.costal] = self.costal_binding.follow(wall_positions)
         pose[self.diaphragmatic] = self.floor_binding.follow(floor_positions)
+        pose[self.on_heart] = self.heart_binding.follow(floor_positions)
         self.last_glide = self.glide.place(pose, self.mesh.vertices, wall_positions)
         return pose[self.sponsors]
 

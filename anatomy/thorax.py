@@ -10,8 +10,9 @@ One frame (``advance``):
 3. Cartilages (one ChainMail body), then intercostal sheets (skinned between their ribs).
 4. The central tendon descends (tilting when one dome lags) by what the diaphragm must add to the rib
    cage's volume; the costal margin rides on the ribs and cartilages, the crura stay on T12; one
-   ChainMail deform moves the muscle between.
-5. The lungs follow the inner chest wall and the diaphragm over their whole contact area.
+   ChainMail deform moves the muscle between. The heart takes the motion of the diaphragm beneath it,
+   fully at its underside and less with height (``anatomy.heart_motion``).
+5. The lungs follow the inner chest wall, the diaphragm and the heart over their whole contact area.
 6. The lung meshes' volume is measured; the difference from the pattern corrects the next frame's
    tendon descent (the diaphragm contracts until the lungs hold what the pattern asks, as in life).
 
@@ -37,6 +38,7 @@ from . import kinematics, patterns, physiology
 from .binding import CarrierSpace
 from .cage import IDENTITY, RibCage, RigidPose
 from .containment import OrganGuard
+from .heart_motion import HeartCarrier
 from .ids import rib_id
 from .measure import enclosed_volume
 from .organ import Organ
@@ -60,8 +62,8 @@ EXAGGERATION_RANGE = (1.0, 10.0)
 #: Largest dome descent (or rise) the model commands, m: deep breaths reach 6-10 cm in life (Wade 1954);
 #: past it the lungs fall short of the pattern's volume, and the readouts show it.
 MAX_DOME_DESCENT_M = 0.10
-#: Organs a stylus can dent: the soft ChainMail bodies. Bone, the heart (rigid here) and the stiff
-#: cartilages are felt but do not visibly give.
+#: Organs a stylus can dent: the soft ChainMail bodies. Bone, the heart (carried by the diaphragm, see
+#: anatomy.heart_motion) and the stiff cartilages are felt but do not visibly give.
 DENTABLE_IDS = ("lung_L", "lung_R", "diaphragm")
 #: Radius of the stylus tip's flat end, which presses the surface vertices under it.
 PRESS_RADIUS_M = 0.004
@@ -84,7 +86,7 @@ class Thorax:
         report("rib hinges", 0.0)
         self.cage = RibCage(self.organs)
         self.rigid_ids = tuple(i for i, o in self.organs.items()
-                               if o.group in ("ribs", "sternum", "spine", "airway", "heart"))
+                               if o.group in ("ribs", "sternum", "spine", "airway"))
         self.deformable_ids = tuple(i for i in self.organs if i not in self.rigid_ids)
 
         report("cartilages", 0.1)
@@ -97,7 +99,9 @@ class Thorax:
         rest = {i: o.vertices for i, o in self.organs.items()}
         faces = {i: o.faces for i, o in self.organs.items()}
         self._wall = CarrierSpace.of(wall_ids, rest, faces)
-        self._floor = CarrierSpace.of(["diaphragm"], rest, faces)
+        self.heart = _heart_on(self.organs["heart"], self.organs["diaphragm"])
+        # The lungs rest on the diaphragm and on the heart: one carrier space holds both.
+        self._floor = CarrierSpace.of(["diaphragm", "heart"], rest, faces)
         self.lungs = LungCoupler(self.organs, self._wall, self._wall.stack(rest), self._floor,
                                  self._floor.stack(rest), self.organs["heart"], chosen["lungs"], BINDING_REACH_M)
         # The lungs read only the wall vertices their bindings and glide paths touch; posing just those
@@ -119,8 +123,6 @@ class Thorax:
         # Each soft body's step is guarded: a failure in one holds that organ and the rest breathes on.
         self._guards = {organ: OrganGuard(organ, coupler, log) for organ, coupler in
                         (("cartilages", self.cartilages), ("diaphragm", self.diaphragm), ("lungs", self.lungs))}
-        self._heart_anchor = np.asarray(self.organs["heart"].vertices[self.organs["heart"].vertex_sets["on_tendon"]],
-                                        dtype=float).mean(axis=0)
 
         self._lung_faces = {side: np.ascontiguousarray(self.organs[f"lung_{side}"].faces, dtype=np.int64)
                             for side in "LR"}
@@ -261,14 +263,14 @@ class Thorax:
         presses = list(self._presses.values())
         guards["diaphragm"].step(tendon, poses, deformable, [p for p in presses if p.organ_id == "diaphragm"])
         deformable["diaphragm"] = guards["diaphragm"].positions()
-        anchor = tendon.apply(self._heart_anchor)
-        poses["heart"] = RigidPose(np.eye(3), anchor - self._heart_anchor)
+        deformable["heart"] = self.heart.pose(self.organs["diaphragm"].vertices, deformable["diaphragm"])
         # One buffer, rewritten in the same rows every frame; the rows no binding reads stay NaN.
         wall = self._wall_positions
         wall[self._wall_bone_rows] = self._wall_bones.pose(poses)
         for organ_id, (rows, local) in self._wall_soft_rows.items():
             wall[rows] = deformable[organ_id][local]
-        guards["lungs"].step(wall, deformable["diaphragm"], [p for p in presses if p.organ_id != "diaphragm"])
+        floor = np.vstack([deformable["diaphragm"], deformable["heart"]])
+        guards["lungs"].step(wall, floor, [p for p in presses if p.organ_id != "diaphragm"])
         deformable.update(guards["lungs"].positions())
         self._poses = poses
         self._deformable = deformable
@@ -300,7 +302,7 @@ class Thorax:
         self._flow_ml_s = (measured - previous) / dt if dt > 0 else 0.0
 
     def _refresh_positions(self) -> None:
-        # Rigid organs' vertices are computed only when asked for (the heart alone has ~10k).
+        # Rigid organs' vertices (62,000 on bone and airway) are computed only when asked for.
         self._positions = dict(self._deformable)
         self._volumes_ml = {side: self._lung_volume_ml(side, self._deformable[f"lung_{side}"]) for side in "LR"}
 
@@ -457,6 +459,23 @@ class Thorax:
             hint = f"; did you mean {close[0]!r}?" if close else ""
             raise ValueError(f"unknown organ id {organ_id!r}{hint}")
         return organ_id
+
+
+def _heart_on(heart: Organ, diaphragm: Organ) -> HeartCarrier:
+    """The heart carried by the diaphragm's thoracic surface (or, for a mesh without that vertex set, by
+    its upward-facing triangles)."""
+    faces = np.asarray(diaphragm.faces, dtype=np.int64)
+    if "thoracic_surface" in diaphragm.vertex_sets:
+        upper = np.zeros(len(diaphragm.vertices), dtype=bool)
+        upper[np.asarray(diaphragm.vertex_sets["thoracic_surface"], dtype=np.int64)] = True
+        faces = faces[upper[faces].all(axis=1)]
+    else:
+        tri = diaphragm.vertices[faces]
+        faces = faces[np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 2] > 0.0]
+    try:
+        return HeartCarrier.build(heart.vertices, diaphragm.vertices, faces)
+    except ValueError as error:
+        raise ValueError(f"organ {heart.id!r} cannot rest on organ {diaphragm.id!r}: {error}") from None
 
 
 def _vector3(name: str, value) -> np.ndarray:

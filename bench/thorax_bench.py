@@ -32,6 +32,7 @@ def main(quick: bool = False) -> dict:
         "diaphragm": thorax.diaphragm.body.n_elements,
         "cartilages": thorax.cartilages.body.n_elements,
         "intercostal_vertices": sum(len(thorax.organs[i].vertices) for i in thorax.sheets.ids),
+        "heart_vertices": len(thorax.heart.rest),
         "rigid_organs": len(thorax.rigid_ids),
     }
     seconds = 4.0 if quick else 12.0

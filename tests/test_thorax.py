@@ -9,7 +9,7 @@ import pytest
 from anatomy import kinematics
 from anatomy.cage import fit_rigid
 from anatomy.geometry.meshing import signed_volume
-from anatomy.geometry.spatial import TriangleIndex
+from anatomy.geometry.spatial import TriangleIndex, winding_numbers
 from anatomy.thorax import Thorax, build_thorax
 
 
@@ -211,6 +211,36 @@ def test_the_diaphragm_bends_without_folding_from_residual_volume_to_tlc(thorax,
     organ = thorax.organs["diaphragm"]
     flipped = inverted_faces(organ.vertices, thorax.positions("diaphragm"), organ.faces)
     assert not len(flipped), f"{len(flipped)} diaphragm triangles inverted at f={fraction}"
+    thorax.set_pattern("quiet")
+
+
+def _deepest_inside_mm(vertices, faces, points) -> float:
+    """How far the deepest of ``points`` lies inside the closed mesh, mm (0 if none is inside)."""
+    inside = winding_numbers(points, vertices, faces) > 0.5
+    if not inside.any():
+        return 0.0
+    return 1000.0 * float(TriangleIndex(vertices, faces, cell=0.01).closest(points[inside], 0.2)[0].max())
+
+
+@pytest.mark.parametrize("fraction", [-0.31, 0.15, 0.6, 1.0])
+def test_the_heart_rides_the_diaphragm_and_neither_it_nor_the_lungs_enter_it(thorax, fraction):
+    thorax.set_inspiration(fraction)
+    heart = thorax.organs["heart"]
+    now = thorax.positions("heart")
+    assert not len(inverted_faces(heart.vertices, now, heart.faces)), f"the heart folds at f={fraction}"
+    assert signed_volume(now, heart.faces) > 0
+    diaphragm = thorax.positions("diaphragm")
+    assert _deepest_inside_mm(now, heart.faces, diaphragm) <= 1.0, f"f={fraction}"
+    # The underside stays on the diaphragm as it tilts and bends.
+    underside = now[heart.vertex_sets["on_tendon"]]
+    gap = TriangleIndex(diaphragm, thorax.organs["diaphragm"].faces, cell=0.01).closest(underside, 0.05)[0]
+    assert np.nanmax(gap) <= 0.003, f"the heart's underside is {1000 * np.nanmax(gap):.1f} mm off at f={fraction}"
+    if fraction >= 0.0:
+        # Above FRC the lungs' faces on the heart are bound to it. (Below FRC the lungs' anterior borders,
+        # bound to the sinking chest wall, still run up to 18 mm into the rising heart.)
+        for organ_id in ("lung_L", "lung_R"):
+            depth = _deepest_inside_mm(now, heart.faces, thorax.positions(organ_id))
+            assert depth <= 4.0, f"{organ_id} is {depth:.1f} mm inside the heart at f={fraction}"
     thorax.set_pattern("quiet")
 
 
