@@ -8,10 +8,13 @@ al. 2004, IEEE Trans Med Imaging 23:1046), far less than the tendon under it.
 
 So each heart vertex takes a share of the motion of the diaphragm point straight below it: all of it at
 the underside, none at the top, ``1 - (h / H) ** HEIGHT_EXPONENT`` at height h above the diaphragm (H, the
-heart's greatest height above it). The underside rides the diaphragm wherever it tilts or bends. A vertex
-h above the diaphragm stays at least ``h - (h / H) ** p * d >= h (1 - d / H)`` above it when the point below
-rises by d < H, so the diaphragm does not enter the heart; and heights keep their order up a column while
-``p d < H`` (the deepest rise, at residual volume, is about 55 % of H).
+heart's greatest height above it), smoothed over the heart's surface. The underside rides the diaphragm
+wherever it tilts or bends. Unsmoothed, a vertex h above the diaphragm stays at least
+``h - (h / H) ** p * d >= h (1 - d / H)`` above it when the point below rises by d < H, so the diaphragm
+cannot enter the heart, and the heights up a column keep their order while ``p (h / H) ** (p - 1) d < H``.
+At residual volume that last bound fails at a few vertices high over the steep back of the diaphragm
+(which rises by up to 0.78 H there); the smoothing keeps those columns in order, and the thorax's tests
+check the result (no fold, the diaphragm at most 1 mm inside) at residual volume and TLC.
 """
 
 from __future__ import annotations
@@ -21,13 +24,21 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-__all__ = ["HEIGHT_EXPONENT", "HeartCarrier"]
+from .geometry.meshing import edges_of
+
+__all__ = ["HEIGHT_EXPONENT", "ON_DIAPHRAGM_M", "SHARE_SMOOTHING_PASSES", "HeartCarrier"]
 
 #: Above 1 the heart's middle moves more with the diaphragm than a linear share gives, nearer the free
-#: blend of the lungs' faces beside it: at 1 the left lung, bound to the heart, lost so much volume that
-#: its dome had to sink 5 mm further by f = 0.3 and its base folded; 1.6 keeps the folds of a rigid heart
-#: (1.5 and 2.2 fold more at residual volume), and ``p d < H`` still holds with room.
+#: blend of the lungs' faces beside it. Lower, the left lung, bound to a heart that moves less, needs its
+#: dome to sink further for the same volume, and its base folds at f = 0.3 (measured at 1 and 1.3, which
+#: also fold 7 and 4 lung triangles at residual volume against 3 at 1.6).
 HEIGHT_EXPONENT = 1.6
+#: Passes of neighbour averaging over the share, the vertices within ``ON_DIAPHRAGM_M`` of the diaphragm
+#: held at 1. Where the heart's back overhangs the steep slope behind the tendon, the height straight
+#: down jumps 7 mm between vertices 3 mm apart; the raw share jumped with it, and at residual volume two
+#: triangles there folded. Ten passes smooth the jump out (30 change nothing more).
+SHARE_SMOOTHING_PASSES = 10
+ON_DIAPHRAGM_M = 0.002
 
 
 @dataclass(frozen=True)
@@ -44,9 +55,15 @@ class HeartCarrier:
     """(N,) share of that point's motion the vertex takes: 1 on the diaphragm, 0 at the heart's top."""
 
     @staticmethod
-    def build(heart_rest: np.ndarray, diaphragm_rest: np.ndarray, upper_faces: np.ndarray) -> HeartCarrier:
+    def build(heart_rest: np.ndarray, heart_faces: np.ndarray, diaphragm_rest: np.ndarray,
+              upper_faces: np.ndarray) -> HeartCarrier:
         """``upper_faces``: the diaphragm's triangles that face the thorax (its thoracic surface)."""
         heart_rest = _points("heart_rest", heart_rest)
+        heart_faces = np.asarray(heart_faces, dtype=np.int64)
+        if heart_faces.ndim != 2 or heart_faces.shape[1] != 3 or len(heart_faces) == 0 \
+                or heart_faces.min() < 0 or heart_faces.max() >= len(heart_rest):
+            raise ValueError(f"heart_faces: expected shape (F, 3) with F > 0 and vertex indices in "
+                             f"[0, {len(heart_rest)}), got shape {heart_faces.shape}")
         diaphragm_rest = _points("diaphragm_rest", diaphragm_rest)
         upper_faces = np.asarray(upper_faces, dtype=np.int64)
         if upper_faces.ndim != 2 or upper_faces.shape[1] != 3 or len(upper_faces) == 0:
@@ -62,7 +79,9 @@ class HeartCarrier:
         height = np.clip(height, 0.0, None)
         if height.max() <= 0.0:
             raise ValueError("heart_rest: no vertex lies above the diaphragm's upper surface")
-        share = 1.0 - (height / height.max()) ** HEIGHT_EXPONENT
+        on_diaphragm = height < ON_DIAPHRAGM_M
+        share = np.where(on_diaphragm, 1.0, 1.0 - (height / height.max()) ** HEIGHT_EXPONENT)
+        share = _smoothed(share, heart_faces, on_diaphragm)
         return HeartCarrier(heart_rest, np.ascontiguousarray(upper_faces[face]), weights, share)
 
     def pose(self, diaphragm_rest: np.ndarray, diaphragm_positions: np.ndarray) -> np.ndarray:
@@ -79,6 +98,17 @@ class HeartCarrier:
         out = np.empty_like(self.rest)
         _carry(self.rest, self.corners, self.weights, self.share, diaphragm_rest, diaphragm_positions, out)
         return out
+
+
+def _smoothed(share: np.ndarray, faces: np.ndarray, held: np.ndarray) -> np.ndarray:
+    """``share`` averaged over each vertex's mesh neighbours ``SHARE_SMOOTHING_PASSES`` times, ``held``
+    vertices kept; averages stay within the range of the values averaged."""
+    edges = np.unique(np.sort(edges_of(faces), axis=1), axis=0)
+    start, end = np.concatenate([edges[:, 0], edges[:, 1]]), np.concatenate([edges[:, 1], edges[:, 0]])
+    neighbours = np.maximum(np.bincount(start, minlength=len(share)), 1)
+    for _ in range(SHARE_SMOOTHING_PASSES):
+        share = np.where(held, share, np.bincount(start, weights=share[end], minlength=len(share)) / neighbours)
+    return share
 
 
 def _points(name: str, array) -> np.ndarray:

@@ -374,12 +374,20 @@ class DiaphragmCoupler:
                                self.centre[2]])
         self.last_result = None
 
-    def tendon_pose(self, descent_left_m: float, descent_right_m: float) -> RigidPose:
+    def tendon_pose(self, descent_left_m: float, descent_right_m: float, forward_m: float) -> RigidPose:
         """Rigid tendon pose that lowers each dome's summit by its side's amount (a paralysed side's is
         negative: it rises) while the tendon's front, held by the pericardium and the short sternal fibres,
         sinks by only part of the mean: the tendon hinges down at the back, as the domes' posterior slopes
         move most in life. Found as the small rotation about the left-right and antero-posterior axes plus
-        the vertical sink that meets those three heights."""
+        the vertical sink that meets those three heights.
+
+        The sternal fibres tie the tendon's front to the xiphoid, so its centre never moves forward of
+        ``forward_m``, the xiphoid's own forward shift. Turned about its front hinge alone, the centre
+        went forward by r (1 - cos(pitch)) whichever way the tendon pitched: 8 mm at residual volume,
+        while the lower front of the chest wall sank back 8-12 mm and crushed the lungs' anterior-inferior
+        borders against the dome (29 lung triangles folded at residual volume, most of them there; 3 with
+        the tie). At TLC the xiphoid runs
+        ahead (23 mm against the centre's 17) and the tie does nothing."""
         mean = 0.5 * (descent_left_m + descent_right_m)
         points = np.array([self.apex["left"], self.apex["right"], self.hinge])
         wanted = -np.array([descent_left_m, descent_right_m, (1.0 - self.PITCH_SHARE) * mean])
@@ -387,7 +395,10 @@ class DiaphragmCoupler:
         system = np.column_stack([np.ones(3), points[:, 1] - self.hinge[1], -(points[:, 0] - self.hinge[0])])
         sink, pitch, roll = np.linalg.solve(system, wanted)
         rotation = _rotation_y(roll) @ _rotation_x(pitch)
-        return RigidPose(rotation, self.hinge - rotation @ self.hinge + np.array([0.0, 0.0, sink]))
+        translation = self.hinge - rotation @ self.hinge + np.array([0.0, 0.0, sink])
+        drift = (rotation @ self.centre + translation - self.centre)[1]
+        translation[1] += min(forward_m, drift) - drift
+        return RigidPose(rotation, translation)
 
     def step(self, tendon: RigidPose, poses: Mapping[str, RigidPose], deformable: Mapping[str, np.ndarray],
              presses=()):

@@ -100,6 +100,7 @@ class Thorax:
         faces = {i: o.faces for i, o in self.organs.items()}
         self._wall = CarrierSpace.of(wall_ids, rest, faces)
         self.heart = _heart_on(self.organs["heart"], self.organs["diaphragm"])
+        self._xiphoid_centre = self.organs["xiphoid"].vertices.mean(axis=0)
         # The lungs rest on the diaphragm and on the heart: one carrier space holds both.
         self._floor = CarrierSpace.of(["diaphragm", "heart"], rest, faces)
         self.lungs = LungCoupler(self.organs, self._wall, self._wall.stack(rest), self._floor,
@@ -259,7 +260,9 @@ class Thorax:
         guards["cartilages"].step(poses)
         deformable = dict(guards["cartilages"].positions())
         deformable.update(self.sheets.positions(poses, deformable))
-        tendon = self.diaphragm.tendon_pose(descent_left_m, descent_right_m)
+        xiphoid = self._xiphoid_centre
+        tendon = self.diaphragm.tendon_pose(descent_left_m, descent_right_m,
+                                            float(sternum.apply(xiphoid[None])[0, 1] - xiphoid[1]))
         presses = list(self._presses.values())
         guards["diaphragm"].step(tendon, poses, deformable, [p for p in presses if p.organ_id == "diaphragm"])
         deformable["diaphragm"] = guards["diaphragm"].positions()
@@ -473,7 +476,7 @@ def _heart_on(heart: Organ, diaphragm: Organ) -> HeartCarrier:
         tri = diaphragm.vertices[faces]
         faces = faces[np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 2] > 0.0]
     try:
-        return HeartCarrier.build(heart.vertices, diaphragm.vertices, faces)
+        return HeartCarrier.build(heart.vertices, heart.faces, diaphragm.vertices, faces)
     except ValueError as error:
         raise ValueError(f"organ {heart.id!r} cannot rest on organ {diaphragm.id!r}: {error}") from None
 
