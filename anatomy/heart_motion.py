@@ -52,7 +52,7 @@ class HeartCarrier:
     weights: np.ndarray
     """(N, 3) barycentric weights of the point below in that triangle."""
     share: np.ndarray
-    """(N,) share of that point's motion the vertex takes: 1 on the diaphragm, 0 at the heart's top."""
+    """(N,) share of that point's motion the vertex takes: 1 on the diaphragm, near 0 at the heart's top."""
 
     @staticmethod
     def build(heart_rest: np.ndarray, heart_faces: np.ndarray, diaphragm_rest: np.ndarray,
@@ -107,7 +107,8 @@ def _smoothed(share: np.ndarray, faces: np.ndarray, held: np.ndarray) -> np.ndar
     start, end = np.concatenate([edges[:, 0], edges[:, 1]]), np.concatenate([edges[:, 1], edges[:, 0]])
     neighbours = np.maximum(np.bincount(start, minlength=len(share)), 1)
     for _ in range(SHARE_SMOOTHING_PASSES):
-        share = np.where(held, share, np.bincount(start, weights=share[end], minlength=len(share)) / neighbours)
+        averaged = np.bincount(start, weights=share[end], minlength=len(share)) / neighbours
+        share = np.where(held, share, averaged)
     return share
 
 
@@ -127,7 +128,8 @@ def _below(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray):
     # Plan-view buckets a few triangles wide, so each point tests only the triangles near it.
     cell = 2.0 * float(np.median((hi - lo).max(axis=1))) + 1e-9
     origin = lo.min(axis=0)
-    first, last = np.floor((lo - origin) / cell).astype(np.int64), np.floor((hi - origin) / cell).astype(np.int64)
+    first = np.floor((lo - origin) / cell).astype(np.int64)
+    last = np.floor((hi - origin) / cell).astype(np.int64)
     columns = int(last[:, 1].max()) + 1
     buckets: dict[int, list[int]] = {}
     for k in range(len(faces)):

@@ -386,8 +386,7 @@ class DiaphragmCoupler:
         went forward by r (1 - cos(pitch)) whichever way the tendon pitched: 8 mm at residual volume,
         while the lower front of the chest wall sank back 8-12 mm and crushed the lungs' anterior-inferior
         borders against the dome (29 lung triangles folded at residual volume, most of them there; 3 with
-        the tie). At TLC the xiphoid runs
-        ahead (23 mm against the centre's 17) and the tie does nothing."""
+        the tie). At TLC the xiphoid runs ahead (23 mm against the centre's 17) and the tie does nothing."""
         mean = 0.5 * (descent_left_m + descent_right_m)
         points = np.array([self.apex["left"], self.apex["right"], self.hinge])
         wanted = -np.array([descent_left_m, descent_right_m, (1.0 - self.PITCH_SHARE) * mean])
@@ -431,14 +430,14 @@ class LungCoupler:
     and the heart); the hila and the mediastinal faces away from the heart stay anchored. Above the
     base, a band of the costal face glides up the pleura as the dome rises (:class:`PleuralSlide`), out
     of the costophrenic recess. What lies between (the borders, a band around the face on the heart, the
-    lowest strip of the mediastinal face) is carried by the harmonic blend of the sponsors' motion (:class:`HarmonicBlend`);
-    ChainMail measures from that carrier, so a stylus dent stays within the lung's limits and relaxes
-    back to it."""
+    lowest strip of the mediastinal face) is carried by the harmonic blend of the sponsors' motion
+    (:class:`HarmonicBlend`); ChainMail measures from that carrier, so a stylus dent stays within the
+    lung's limits and relaxes back to it."""
 
     #: The lowest strip of each mediastinal face (above the lung's diaphragmatic face) is left free.
     SLIDING_STRIP_M = 0.04
     #: Width of the free band between the part of the mediastinal face on the heart and the anchored rest:
-    #: the heart lifts the face on it by up to 30 mm (residual volume), and a narrower band folds.
+    #: the heart lifts the face on it by up to 37 mm (residual volume), and a narrower band folds.
     HEART_BAND_M = 0.08
     #: The face on the heart within this of the costal face is free, not bound to the heart (see __init__).
     HEART_FREE_NEAR_WALL_M = 0.02
@@ -492,8 +491,8 @@ class LungCoupler:
         # between the sternum, which sinks at residual volume, and the heart, which rises; bound to both it
         # was crushed and folded.
         if len(on_heart) and len(costal):
-            from_wall = np.linalg.norm(rest[on_heart][:, None, :] - rest[costal][None, :, :], axis=2).min(axis=1)
-            on_heart = on_heart[from_wall > self.HEART_FREE_NEAR_WALL_M]
+            from_wall = np.linalg.norm(rest[on_heart][:, None, :] - rest[costal][None, :, :], axis=2)
+            on_heart = on_heart[from_wall.min(axis=1) > self.HEART_FREE_NEAR_WALL_M]
         self.on_heart = on_heart
         self.costal, self.diaphragmatic, self.fixed = costal, diaphragmatic, fixed
         self.costal_binding = SurfaceBinding.bind(rest[costal], wall, wall_rest, reach_m)

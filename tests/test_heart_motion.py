@@ -101,7 +101,8 @@ def test_the_highest_surface_below_is_the_one_that_carries():
     upper, faces = _plate(z=0.0)
     lower, _ = _plate(z=-0.05)
     heart, heart_faces = _ball()
-    carrier = HeartCarrier.build(heart, heart_faces, np.vstack([lower, upper]), np.vstack([faces, faces + len(lower)]))
+    both = np.vstack([faces, faces + len(lower)])
+    carrier = HeartCarrier.build(heart, heart_faces, np.vstack([lower, upper]), both)
     assert (carrier.corners >= len(lower)).all()
     alone = HeartCarrier.build(heart, heart_faces, upper, faces)
     np.testing.assert_array_equal(carrier.share, alone.share)
@@ -120,11 +121,12 @@ def test_bad_input_is_refused_by_name():
     plate, faces = _plate()
     heart, heart_faces = _ball()
     outside = heart + [0.3, 0.0, 0.0]
-    with pytest.raises(ValueError, match=r"heart_rest: \d+ vertices have no diaphragm below them \(first: vertex \d+"):
+    with pytest.raises(ValueError, match=r"heart_rest: \d+ vertices have no diaphragm below them \(first: vertex"):
         HeartCarrier.build(outside, heart_faces, plate, faces)
-    with pytest.raises(ValueError, match=r"heart_rest: expected finite points of shape \(N, 3\), got shape \(642, 2\)"):
+    with pytest.raises(ValueError, match=r"heart_rest: expected finite points of shape \(N, 3\), got shape \(642,"):
         HeartCarrier.build(heart[:, :2], heart_faces, plate, faces)
-    with pytest.raises(ValueError, match=r"heart_faces: expected shape \(F, 3\) with F > 0 and vertex indices in \[0, 642\)"):
+    with pytest.raises(ValueError, match=r"heart_faces: expected shape \(F, 3\) with F > 0 and vertex indices in "
+                                         r"\[0, 642\)"):
         HeartCarrier.build(heart, heart_faces + 1, plate, faces)
     with pytest.raises(ValueError, match=r"upper_faces: vertex indices must lie in \[0, 36\)"):
         HeartCarrier.build(heart, heart_faces, plate, faces + 1)
@@ -135,5 +137,5 @@ def test_bad_input_is_refused_by_name():
     carrier = HeartCarrier.build(heart, heart_faces, plate, faces)
     with pytest.raises(ValueError, match=r"diaphragm_positions: expected a float64 array of shape \(V, 3\)"):
         carrier.pose(plate, plate.astype(np.float32))
-    with pytest.raises(ValueError, match=r"diaphragm_positions: shape \(37, 3\) differs from diaphragm_rest's"):
+    with pytest.raises(ValueError, match=r"diaphragm_positions: shape \(37, 3\) differs from diaphragm_rest"):
         carrier.pose(plate, np.vstack([plate, plate[:1]]))

@@ -234,7 +234,7 @@ def test_the_heart_rides_the_diaphragm_and_neither_it_nor_the_lungs_enter_it(tho
     # The underside stays on the diaphragm as it tilts and bends.
     underside = now[heart.vertex_sets["on_tendon"]]
     gap = TriangleIndex(diaphragm, thorax.organs["diaphragm"].faces, cell=0.01).closest(underside, 0.05)[0]
-    assert np.nanmax(gap) <= 0.003, f"the heart's underside is {1000 * np.nanmax(gap):.1f} mm off at f={fraction}"
+    assert np.nanmax(gap) <= 0.003, f"the heart's underside is {1000 * np.nanmax(gap):.1f} mm off, f={fraction}"
     if fraction >= 0.0:
         # Above FRC the lungs' faces on the heart are bound to it. (Below FRC the lungs' anterior borders,
         # bound to the sinking chest wall, still run up to 18 mm into the rising heart.)
