@@ -118,6 +118,11 @@ class Stroke:
     dents: bool
     ends: float = math.inf
     """Clock time a scripted stroke lifts by itself."""
+    fed: bool = False
+    """Whether the loop has had a sample of this stroke. The press ramps in from its first sample, not from
+    ``begin``: on a busy machine the first tick came after the ramp, the loop's first sample was already
+    under the surface, and a proxy that starts inside an organ never meets its surface (the browser
+    stylus test failed so once in CI)."""
 
     def tip(self, now: float, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
         corners = vertices[faces[self.hit.face]]
@@ -327,6 +332,9 @@ class StylusDesk:
         now = time.monotonic()
         with self._lock:
             strokes = [(session_id, stroke, self._slots[session_id]) for session_id, stroke in self._strokes.items()]
+            for _, stroke, _ in strokes:
+                if not stroke.fed:
+                    stroke.started, stroke.fed = now, True
         a = self.surfaces.arrays
         vertices = a["vertices"][self.surfaces.active_buffer]
         for session_id, stroke, slot in strokes:

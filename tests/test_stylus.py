@@ -10,7 +10,7 @@ import pytest
 
 from anatomy.feel import TISSUE_FEEL
 from server.sim_loop import SimLoop
-from server.stylus import StylusDesk, camera_ray, force_colour
+from server.stylus import PRESS_RAMP_S, StylusDesk, camera_ray, force_colour
 from tests.server_support import eventually
 from tests.thorax_double import build_thorax_double
 
@@ -94,6 +94,18 @@ def test_a_presenters_stroke_is_felt_along_the_normal_and_dents_the_lung(desk):
     assert eventually(lambda: (sim._step(), "lung_R" in sim.bus.latest().undented)[1], 10.0)
     desk.end(7)
     assert eventually(lambda: (sim._step(), sim.bus.latest().undented == {})[1], 10.0)
+
+
+def test_a_stroke_whose_first_tick_comes_late_still_meets_the_surface(desk):
+    # A busy machine: the first tick after begin() comes after the whole press ramp. The tip must still
+    # come in from above the surface, or the loop's proxy starts inside the lung and never touches it.
+    show_only(desk, "lung_R")
+    assert desk.begin(9, lateral_hit(desk), depth_mm=8.0, dents=False)
+    time.sleep(3 * PRESS_RAMP_S)
+    stroke_for(desk, 9, 0.8)
+    contact = desk.contact(9)
+    assert contact.touching and contact.organ_id == "lung_R"
+    desk.end(9)
 
 
 def test_a_students_stroke_is_felt_but_changes_nothing_others_see(desk):
