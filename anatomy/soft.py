@@ -322,6 +322,13 @@ class DiaphragmCoupler:
     #: Takazakura et al. 2004, J Magn Reson Imaging 19:605). At 0.6 the front sank 27 mm at TLC while
     #: cartilage 7 rose 36 mm, and the muscle between them folded from f = 0.7 up.
     PITCH_SHARE = 0.8
+    #: Largest roll of the tendon about the antero-posterior axis, radians: 40 degrees, what it reaches at
+    #: the top of a quiet breath with one side paralysed (the summits then differ by 58 mm, 96 mm apart).
+    #: The small-angle solve asked for 92 degrees at f = 0.3 and 120 at TLC with one side paralysed, which
+    #: turned the tendon on its side, folded the diaphragm and the heart and, below FRC, made the lungs
+    #: gain volume on expiration. Past the cap the summits fall short of their commands, and the readouts
+    #: show it.
+    MAX_ROLL_RAD = float(np.radians(40.0))
 
     def __init__(self, organ: Organ, organs: Mapping[str, Organ], material: Material) -> None:
         self.organ = organ
@@ -393,6 +400,12 @@ class DiaphragmCoupler:
         # dz = sink + pitch (y - y_hinge) - roll (x - x_hinge), linear in (sink, pitch, roll).
         system = np.column_stack([np.ones(3), points[:, 1] - self.hinge[1], -(points[:, 0] - self.hinge[0])])
         sink, pitch, roll = np.linalg.solve(system, wanted)
+        if abs(roll) > self.MAX_ROLL_RAD:
+            # Held at the cap, the roll leaves the summits' mean height and the hinge's to sink and pitch.
+            roll = float(np.copysign(self.MAX_ROLL_RAD, roll))
+            rolled = wanted - roll * system[:, 2]
+            sink, pitch = np.linalg.solve(np.array([system[:2, :2].mean(axis=0), system[2, :2]]),
+                                          np.array([rolled[:2].mean(), rolled[2]]))
         rotation = _rotation_y(roll) @ _rotation_x(pitch)
         translation = self.hinge - rotation @ self.hinge + np.array([0.0, 0.0, sink])
         drift = (rotation @ self.centre + translation - self.centre)[1]

@@ -10,6 +10,7 @@ from anatomy import kinematics
 from anatomy.cage import fit_rigid
 from anatomy.geometry.meshing import signed_volume
 from anatomy.geometry.spatial import TriangleIndex, winding_numbers
+from anatomy.rotations import rotation_vector
 from anatomy.thorax import Thorax, build_thorax
 
 
@@ -266,6 +267,23 @@ def test_paralysed_hemidiaphragm_rises_on_inspiration(thorax):
     thorax.set_inspiration(0.3)
     readout = thorax.readouts()
     assert readout["diaphragm_excursion_left_mm"] < 0 < readout["diaphragm_excursion_right_mm"]
+    thorax.set_pattern("quiet")
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_with_one_side_paralysed_the_tendon_tilts_at_most_40_degrees_and_nothing_under_it_folds(thorax, side):
+    # The tendon's small-angle solve once asked for 92 degrees at f = 0.3 and 120 at TLC.
+    thorax.set_pattern("quiet", paralysis=side)
+    for fraction in (0.15, 0.3, 1.0):
+        thorax.set_inspiration(fraction)
+        tendon = thorax.diaphragm.tendon
+        pose = fit_rigid(thorax.organs["diaphragm"].vertices[tendon], thorax.positions("diaphragm")[tendon])
+        roll = np.degrees(abs(rotation_vector(pose.rotation)[1]))
+        assert roll <= 40.01, f"{side}, f={fraction}: the tendon rolls {roll:.1f} degrees"
+        for organ_id in ("diaphragm", "heart"):
+            organ = thorax.organs[organ_id]
+            flipped = inverted_faces(organ.vertices, thorax.positions(organ_id), organ.faces)
+            assert not len(flipped), f"{side}, f={fraction}: {len(flipped)} {organ_id} triangles inverted"
     thorax.set_pattern("quiet")
 
 
