@@ -122,7 +122,7 @@ class Stroke:
     """Whether the loop has had a sample of this stroke. The press ramps in from its first sample, not from
     ``begin``: on a busy machine the first tick came after the ramp, the loop's first sample was already
     under the surface, and a proxy that starts inside an organ never meets its surface (the browser
-    stylus test failed so once in CI)."""
+    stylus test failed so on a loaded machine)."""
 
     def tip(self, now: float, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
         corners = vertices[faces[self.hit.face]]

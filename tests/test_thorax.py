@@ -188,10 +188,9 @@ def test_the_fold_detector_sees_a_fold_and_passes_a_bend():
     assert set(inverted_faces(grid, folded, faces).tolist()) == {8, 9}
 
 
-# Quiet breathing spans about f = 0 to 0.14 and a normal expiration reaches below FRC. From f = -0.2 down
-# a few lung faces fold where the rising dome squeezes the lung's thin anterior edge against the chest wall
-# and its face on the heart; from f = 0.36 to 0.86, one or two where the left lung's base leaves the wall
-# (issue 3). The diaphragm holds from residual volume to TLC.
+# Quiet breathing spans about f = 0 to 0.14 and a normal expiration reaches below FRC. Below f = -0.25 one
+# to three lung faces fold near the lungs' faces on the heart; from f = 0.36 to 0.86, one or two where the
+# left lung's base leaves the wall (issue 3). The diaphragm and the heart hold from residual volume to TLC.
 @pytest.mark.parametrize("fraction", [-0.25, -0.2, -0.15, -0.1, 0.0, 0.05, 0.1, 0.15, 0.2, 0.3])
 def test_soft_organs_stay_closed_and_uninverted(thorax, fraction):
     thorax.set_inspiration(fraction)
