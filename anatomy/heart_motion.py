@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .geometry.meshing import edges_of
+from .geometry.meshing import vertex_neighbours
 
 __all__ = ["HEIGHT_EXPONENT", "ON_DIAPHRAGM_M", "SHARE_SMOOTHING_PASSES", "HeartCarrier"]
 
@@ -103,11 +103,11 @@ class HeartCarrier:
 def _smoothed(share: np.ndarray, faces: np.ndarray, held: np.ndarray) -> np.ndarray:
     """``share`` averaged over each vertex's mesh neighbours ``SHARE_SMOOTHING_PASSES`` times, ``held``
     vertices kept; averages stay within the range of the values averaged."""
-    edges = np.unique(np.sort(edges_of(faces), axis=1), axis=0)
-    start, end = np.concatenate([edges[:, 0], edges[:, 1]]), np.concatenate([edges[:, 1], edges[:, 0]])
-    neighbours = np.maximum(np.bincount(start, minlength=len(share)), 1)
+    offsets, neighbour = vertex_neighbours(len(share), faces)
+    count = np.diff(offsets)
+    owner = np.repeat(np.arange(len(share)), count)
     for _ in range(SHARE_SMOOTHING_PASSES):
-        averaged = np.bincount(start, weights=share[end], minlength=len(share)) / neighbours
+        averaged = np.bincount(owner, weights=share[neighbour], minlength=len(share)) / np.maximum(count, 1)
         share = np.where(held, share, averaged)
     return share
 
