@@ -513,8 +513,9 @@ class LungCoupler:
             rest, self.mesh.faces, costal, diaphragmatic, np.concatenate(apex), wall, wall_rest, reach_m,
             self.GLIDE_BAND_M, self.GLIDE_STEP_M, self.GLIDE_LONGEST_M,
             (float(self.costal_binding.offset.min()), float(self.costal_binding.offset.max())))
-        self.floor_binding = SurfaceBinding.bind(rest[diaphragmatic], floor, floor_rest, reach_m)
-        self.heart_binding = SurfaceBinding.bind(rest[on_heart], floor, floor_rest, reach_m)
+        # The diaphragmatic face and the face on the heart both ride the floor space (diaphragm and heart).
+        self.on_floor = np.concatenate([diaphragmatic, on_heart])
+        self.floor_binding = SurfaceBinding.bind(rest[self.on_floor], floor, floor_rest, reach_m)
         everything = np.concatenate([costal, diaphragmatic, on_heart, fixed])
         self._order = np.argsort(everything, kind="stable")
         self.sponsors = everything[self._order]
@@ -538,8 +539,7 @@ class LungCoupler:
         """Every sponsor's place (in ``sponsors`` order), the gliding band slid up its paths."""
         pose = self.mesh.vertices.copy()
         pose[self.costal] = self.costal_binding.follow(wall_positions)
-        pose[self.diaphragmatic] = self.floor_binding.follow(floor_positions)
-        pose[self.on_heart] = self.heart_binding.follow(floor_positions)
+        pose[self.on_floor] = self.floor_binding.follow(floor_positions)
         self.last_glide = self.glide.place(pose, self.mesh.vertices, wall_positions)
         return pose[self.sponsors]
 
