@@ -113,16 +113,15 @@ class Stroke:
     on, which rides the breathing organ (a hand resting on a breathing chest goes up and down with it)."""
 
     hit: Hit
-    started: float
+    started: float | None
+    """Clock time of the loop's first sample of this stroke (None until the first tick feeds it). The press
+    ramps in from there, not from ``begin``: on a busy machine the first tick came after the ramp, the
+    loop's first sample was already under the surface, and a proxy that starts inside an organ never meets
+    its surface (the browser stylus test failed so on a loaded machine)."""
     depth_m: float
     dents: bool
     ends: float = math.inf
     """Clock time a scripted stroke lifts by itself."""
-    fed: bool = False
-    """Whether the loop has had a sample of this stroke. The press ramps in from its first sample, not from
-    ``begin``: on a busy machine the first tick came after the ramp, the loop's first sample was already
-    under the surface, and a proxy that starts inside an organ never meets its surface (the browser
-    stylus test failed so on a loaded machine)."""
 
     def tip(self, now: float, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
         corners = vertices[faces[self.hit.face]]
@@ -286,7 +285,7 @@ class StylusDesk:
             return False
         now = time.monotonic()
         with self._lock:
-            self._strokes[session_id] = Stroke(hit, now, 1e-3 * float(depth_mm), bool(dents), now + duration_s)
+            self._strokes[session_id] = Stroke(hit, None, 1e-3 * float(depth_mm), bool(dents), now + duration_s)
         return True
 
     def slide(self, session_id: int, hit: Hit | None) -> None:
@@ -333,8 +332,8 @@ class StylusDesk:
         with self._lock:
             strokes = [(session_id, stroke, self._slots[session_id]) for session_id, stroke in self._strokes.items()]
             for _, stroke, _ in strokes:
-                if not stroke.fed:
-                    stroke.started, stroke.fed = now, True
+                if stroke.started is None:
+                    stroke.started = now
         a = self.surfaces.arrays
         vertices = a["vertices"][self.surfaces.active_buffer]
         for session_id, stroke, slot in strokes:
