@@ -26,6 +26,7 @@ Readouts are absolute volumes; the display exaggeration never touches them.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import logging
 import math
@@ -34,7 +35,7 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from . import kinematics, patterns, physiology
+from . import kinematics, patterns, physiology, triangulation_fit
 from .binding import CarrierSpace
 from .cage import IDENTITY, RibCage, RigidPose
 from .containment import OrganGuard
@@ -44,7 +45,15 @@ from .measure import enclosed_volume
 from .organ import Organ
 from .rigid_rows import RigidRows
 from .rotations import rotation_matrix_from_vector, rotation_vector
-from .soft import DEFAULT_MATERIALS, CartilageCoupler, DiaphragmCoupler, LungCoupler, Press, SheetSkins
+from .soft import (
+    DEFAULT_MATERIALS,
+    CartilageCoupler,
+    Combined,
+    DiaphragmCoupler,
+    LungCoupler,
+    Press,
+    SheetSkins,
+)
 
 __all__ = ["Thorax", "build_thorax", "load_thorax"]
 
@@ -65,6 +74,15 @@ MAX_DOME_DESCENT_M = 0.10
 #: Organs a stylus can dent: the soft ChainMail bodies. Bone, the heart (carried by the diaphragm, see
 #: anatomy.heart_motion) and the stiff cartilages are felt but do not visibly give.
 DENTABLE_IDS = ("lung_L", "lung_R", "diaphragm")
+#: The lungs in the order of their coupler's combined mesh (``soft.LungCoupler``).
+LUNG_IDS = ("lung_L", "lung_R")
+#: The lungs' triangulation is fitted (``anatomy.triangulation_fit``) to the poses held from RV to TLC,
+#: this fraction of the inspiratory capacity apart, in each of these breathing styles (the extremes a
+#: pattern's style parameters reach), over at most FIT_ROUNDS rounds of probing and flipping.
+FIT_STYLES = ({}, {"posture": "supine"}, {"paralysis": "left"}, {"paralysis": "right"},
+              {"ribcage_share": 0.0}, {"ribcage_share": 1.0})
+FIT_FRACTION_STEP = 0.05
+FIT_ROUNDS = 4
 #: Radius of the stylus tip's flat end, which presses the surface vertices under it.
 PRESS_RADIUS_M = 0.004
 #: Deepest dent the model takes; a stylus pushed further is felt (the force is clamped) but not followed.
@@ -72,10 +90,14 @@ MAX_DENT_M = 0.03
 
 
 class Thorax:
-    """A thorax breathing under a respiration pattern. See the module docstring for one frame's flow."""
+    """A thorax breathing under a respiration pattern. See the module docstring for one frame's flow.
+
+    ``fit_triangulation`` (the default) fits the lungs' edges to the motion before the first frame
+    (``anatomy.triangulation_fit``): a minute or two the first time for a geometry, then cached. Without
+    it the lungs keep their generated faces and some of their triangles turn over beyond quiet breathing."""
 
     def __init__(self, organs: Mapping[str, Organ], materials: Mapping | None = None,
-                 progress: Progress | None = None) -> None:
+                 progress: Progress | None = None, fit_triangulation: bool = True) -> None:
         report = progress or (lambda message, fraction: None)
         self.organs: dict[str, Organ] = dict(organs)
         chosen = {**DEFAULT_MATERIALS, **(materials or {})}
@@ -103,8 +125,41 @@ class Thorax:
         self._xiphoid_centre = self.organs["xiphoid"].vertices.mean(axis=0)
         # The lungs rest on the diaphragm and on the heart: one carrier space holds both.
         self._floor = CarrierSpace.of(["diaphragm", "heart"], rest, faces)
+        self._lung_material = chosen["lungs"]
+        self._guards = {organ: OrganGuard(organ, coupler, log) for organ, coupler in
+                        (("cartilages", self.cartilages), ("diaphragm", self.diaphragm))}
+        fit_key = self._lung_fit_key(chosen) if fit_triangulation else None
+        cached = triangulation_fit.cached_flips(fit_key) if fit_key else None
+        if cached:
+            self._set_lung_faces(triangulation_fit.apply_flips(Combined.of(self.organs, LUNG_IDS).faces, cached))
+        self.lung_flips: tuple[triangulation_fit.EdgeFlip, ...] = tuple(cached or ())
+        self._build_lungs()
+        self._exaggeration = 1.0
+        self.time = 0.0
+        self._held_fraction: float | None = None
+        self._presses: dict[str, Press] = {}
+        self._feedback_ml = 0.0
+        self.pattern = patterns.make_pattern("quiet")
+        self._positions: dict[str, np.ndarray] = {}
+        self._poses: dict[str, RigidPose] = {}
+        report("calibrating the diaphragm", 0.6)
+        self._calibrate()
+        if fit_key and cached is None:
+            self.lung_flips = tuple(self._fitted_lung_flips(report))
+            triangulation_fit.store_flips(fit_key, self.lung_flips)
+        self._solve(self.pattern.volume_above_frc_ml(0.0), settle=True)
+        if self.faults:
+            # A model that cannot hold its rest shape is broken, not having a bad moment: refuse it.
+            raise RuntimeError(f"the thorax failed numerically while calibrating: {', '.join(self.faults)} "
+                               f"(see the warnings logged by {log.name})")
+        report("ready", 1.0)
+
+    def _build_lungs(self) -> None:
+        """The lungs' coupler, the wall rows it reads, its guard and the lungs' rest volumes, from the
+        lungs' current faces (rebuilt when the triangulation is fitted)."""
+        rest = {i: o.vertices for i, o in self.organs.items()}
         self.lungs = LungCoupler(self.organs, self._wall, self._wall.stack(rest), self._floor,
-                                 self._floor.stack(rest), self.organs["heart"], chosen["lungs"], BINDING_REACH_M)
+                                 self._floor.stack(rest), self.organs["heart"], self._lung_material, BINDING_REACH_M)
         # The lungs read only the wall vertices their bindings and glide paths touch; posing just those
         # spares most of the ribs' vertices every frame, and the rest stay NaN so a stray read fails loudly.
         needed = self.lungs.wall_rows
@@ -122,28 +177,79 @@ class Thorax:
         self._wall_bone_rows = np.concatenate(bone_rows) if bone_rows else np.zeros(0, dtype=np.int64)
         self._wall_positions = np.full((int(self._wall.offsets[-1]), 3), np.nan)
         # Each soft body's step is guarded: a failure in one holds that organ and the rest breathes on.
-        self._guards = {organ: OrganGuard(organ, coupler, log) for organ, coupler in
-                        (("cartilages", self.cartilages), ("diaphragm", self.diaphragm), ("lungs", self.lungs))}
-
+        self._guards["lungs"] = OrganGuard("lungs", self.lungs, log)
         self._lung_faces = {side: np.ascontiguousarray(self.organs[f"lung_{side}"].faces, dtype=np.int64)
                             for side in "LR"}
         self._rest_volume_ml = {side: self._lung_volume_ml(side, self.organs[f"lung_{side}"].vertices) for side in "LR"}
-        self._exaggeration = 1.0
-        self.time = 0.0
-        self._held_fraction: float | None = None
-        self._presses: dict[str, Press] = {}
-        self._feedback_ml = 0.0
+
+    def _lung_fit_key(self, materials: Mapping) -> str:
+        """What the lungs' fitted flips depend on (``anatomy.triangulation_fit.fit_key``)."""
+        return triangulation_fit.fit_key(
+            [a for i in sorted(self.organs) for a in (self.organs[i].vertices, self.organs[i].faces)],
+            f"{sorted(materials.items())} {FIT_STYLES} {FIT_FRACTION_STEP} {FIT_ROUNDS}")
+
+    def _fitted_lung_flips(self, report: Progress) -> list:
+        """Rounds of probing and flipping. A round's flips change the blend that carries the lungs' free
+        vertices, so each round is judged by the next round's probe, and the best triangulation seen is kept."""
+        # Region ids made distinct per lung, so no flip could ever join the two.
+        regions = np.concatenate([_face_regions(self.organs[i]) + 1000 * k for k, i in enumerate(LUNG_IDS)])
+        original = self.lungs.mesh.faces.copy()
+        flips: list = []
+        best = (None, [])
+        for round_ in range(FIT_ROUNDS + 1):
+            poses = self._probe_lung_poses(report, round_)
+            over = triangulation_fit.turned_over(self.lungs.mesh.vertices, poses, self.lungs.mesh.faces)
+            count = int(over.sum())
+            if best[0] is None or count < best[0]:
+                best = (count, list(flips))
+            log.info("lung triangulation fit: %d flips, %d turned-over (pose, face) pairs", len(flips), count)
+            if count == 0 or round_ == FIT_ROUNDS:
+                break
+            faces, new, _, _ = triangulation_fit.fit_flips(self.lungs.mesh.vertices, self.lungs.mesh.faces,
+                                                          poses, regions, over)
+            if not new:
+                break
+            flips += new
+            self._use_lung_faces(faces)
+        if len(best[1]) != len(flips):
+            self._use_lung_faces(triangulation_fit.apply_flips(original, best[1]))
+        return best[1]
+
+    def _probe_lung_poses(self, report: Progress, round_: int) -> np.ndarray:
+        """(K, N, 3) the lungs' vertices held at fractions from RV to TLC in each of ``FIT_STYLES``."""
+        poses = []
+        for k, style in enumerate(FIT_STYLES):
+            report(f"fitting the lungs' triangulation (round {round_ + 1}, style {k + 1} of {len(FIT_STYLES)})",
+                   0.65 + 0.3 * min(1.0, (round_ * len(FIT_STYLES) + k) / ((FIT_ROUNDS + 1) * len(FIT_STYLES))))
+            self.pattern = patterns.make_pattern("quiet", **style)
+            volumes = self.pattern.volumes
+            self._reset_bodies()
+            self._feedback_ml = 0.0
+            low = -volumes.erv_ml / volumes.ic_ml
+            for fraction in np.append(np.arange(low, 1.0, FIT_FRACTION_STEP), 1.0):
+                self._solve(float(fraction) * volumes.ic_ml, settle=True)
+                poses.append(self.lungs.body.positions.copy())
         self.pattern = patterns.make_pattern("quiet")
-        self._positions: dict[str, np.ndarray] = {}
-        self._poses: dict[str, RigidPose] = {}
-        report("calibrating the diaphragm", 0.7)
+        self._reset_bodies()
+        self._feedback_ml = 0.0
+        return np.stack(poses)
+
+    def _set_lung_faces(self, faces: np.ndarray) -> None:
+        """Give the lungs ``faces``: the combined mesh's (``soft.Combined`` of ``LUNG_IDS``), same vertices."""
+        first = 0
+        offset = 0
+        for organ_id in LUNG_IDS:
+            organ = self.organs[organ_id]
+            own = faces[first:first + len(organ.faces)] - offset
+            self.organs[organ_id] = dataclasses.replace(organ, faces=own.astype(organ.faces.dtype))
+            first += len(organ.faces)
+            offset += len(organ.vertices)
+
+    def _use_lung_faces(self, faces: np.ndarray) -> None:
+        """:meth:`_set_lung_faces`, then rebuild and recalibrate what depends on them."""
+        self._set_lung_faces(faces)
+        self._build_lungs()
         self._calibrate()
-        self._solve(self.pattern.volume_above_frc_ml(0.0), settle=True)
-        if self.faults:
-            # A model that cannot hold its rest shape is broken, not having a bad moment: refuse it.
-            raise RuntimeError(f"the thorax failed numerically while calibrating: {', '.join(self.faults)} "
-                               f"(see the warnings logged by {log.name})")
-        report("ready", 1.0)
 
     # ---------------------------------------------------------------------------------------------
     # Driving
@@ -462,6 +568,10 @@ class Thorax:
             hint = f"; did you mean {close[0]!r}?" if close else ""
             raise ValueError(f"unknown organ id {organ_id!r}{hint}")
         return organ_id
+
+
+def _face_regions(organ: Organ) -> np.ndarray:
+    return np.zeros(len(organ.faces), dtype=np.int64) if organ.face_regions is None else organ.face_regions.astype(np.int64)
 
 
 def _heart_on(heart: Organ, diaphragm: Organ) -> HeartCarrier:

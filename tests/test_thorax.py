@@ -8,10 +8,13 @@ import pytest
 
 from anatomy import kinematics
 from anatomy.cage import fit_rigid
+from anatomy.geometry import build_geometry
 from anatomy.geometry.meshing import signed_volume
 from anatomy.geometry.spatial import TriangleIndex, winding_numbers
 from anatomy.rotations import rotation_vector
-from anatomy.thorax import Thorax, build_thorax
+from anatomy.soft import Combined
+from anatomy.thorax import LUNG_IDS, Thorax, build_thorax
+from anatomy.triangulation_fit import apply_flips
 
 
 @pytest.fixture(scope="module")
@@ -188,21 +191,43 @@ def test_the_fold_detector_sees_a_fold_and_passes_a_bend():
     assert set(inverted_faces(grid, folded, faces).tolist()) == {8, 9}
 
 
-# Quiet breathing spans about f = 0 to 0.14 and a normal expiration reaches below FRC. Below f = -0.25 one
-# to three lung faces fold near the lungs' faces on the heart; from f = 0.36 to 0.86, one or two where the
-# left lung's base leaves the wall (issue 3). The diaphragm and the heart hold from residual volume to TLC.
-@pytest.mark.parametrize("fraction", [-0.25, -0.2, -0.15, -0.1, 0.0, 0.05, 0.1, 0.15, 0.2, 0.3])
-def test_soft_organs_stay_closed_and_uninverted(thorax, fraction):
+# The fractions lie between the ones the lungs' triangulation is fitted to (RV + 0.05 k), and beyond quiet
+# breathing they reach residual volume and TLC: no soft organ folds anywhere upright, nor supine (issue 3;
+# with one hemidiaphragm paralysed, or all of a quiet breath on the diaphragm, a few still fold).
+STYLES_THAT_HOLD = {"upright": {}, "supine": {"posture": "supine"}}
+_ABOVE_FRC = [0.0, 0.05, 0.1, 0.15, 0.2, 0.3, 0.36, 0.45, 0.6, 0.7, 0.8, 0.86, 0.94, 1.0]
+
+
+@pytest.mark.parametrize(("style", "fraction"),
+                         [("upright", f) for f in [-0.314, -0.28, -0.25, -0.2, -0.15, -0.1] + _ABOVE_FRC]
+                         + [("supine", f) for f in [-0.12, -0.1, -0.05] + _ABOVE_FRC])
+def test_soft_organs_stay_closed_and_uninverted(thorax, style, fraction):
+    thorax.set_pattern("quiet", **STYLES_THAT_HOLD[style])
     thorax.set_inspiration(fraction)
     for organ_id in thorax.deformable_ids:
         organ = thorax.organs[organ_id]
         now = thorax.positions(organ_id)
         assert np.isfinite(now).all(), organ_id
         flipped = inverted_faces(organ.vertices, now, organ.faces)
-        assert not len(flipped), f"{organ_id}: {len(flipped)} triangles inverted at f={fraction}"
+        assert not len(flipped), f"{organ_id}: {len(flipped)} triangles inverted at f={fraction} ({style})"
         if organ.closed:
             assert signed_volume(now, organ.faces) > 0
     thorax.set_pattern("quiet")
+
+
+def test_the_lungs_are_their_generated_meshes_with_the_fitted_flips_inside_each_lobe(thorax):
+    generated = build_geometry()
+    assert len(thorax.lung_flips) > 0
+    fitted = apply_flips(Combined.of(generated, LUNG_IDS).faces, thorax.lung_flips)
+    assert (fitted == Combined.of(thorax.organs, LUNG_IDS).faces).all()
+    for organ_id in LUNG_IDS:
+        organ, before = thorax.organs[organ_id], generated[organ_id]
+        assert (organ.vertices == before.vertices).all()
+        assert (organ.face_regions == before.face_regions).all()
+        edges = np.sort(np.vstack([organ.faces[:, [0, 1]], organ.faces[:, [1, 2]], organ.faces[:, [2, 0]]]), axis=1)
+        _, uses = np.unique(edges, axis=0, return_counts=True)
+        assert (uses == 2).all(), f"{organ_id} is no longer closed"
+        assert abs(signed_volume(organ.vertices, organ.faces) - signed_volume(before.vertices, before.faces)) < 2e-6
 
 
 @pytest.mark.parametrize("fraction", [-0.31, -0.2, 0.45, 0.6, 0.8, 1.0])

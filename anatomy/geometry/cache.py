@@ -4,7 +4,8 @@ The disk cache is an ``.npz`` per sex whose name carries a hash of the generator
 (every module of `anatomy.geometry`, plus `anatomy.ids`) and of numpy's version, so editing
 any builder invalidates it. Location: ``$RIBCAGE_CACHE_DIR`` if set (an empty value turns the
 disk cache off), else ``$XDG_CACHE_HOME/ribcage/geometry`` or ``~/.cache/ribcage/geometry``. A
-cache that cannot be read or written is simply ignored: it only saves time.
+cache that cannot be read or written is simply ignored: it only saves time. The lungs' fitted edge
+flips (``anatomy.triangulation_fit``) are kept in the same directory.
 """
 
 from __future__ import annotations
