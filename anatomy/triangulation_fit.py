@@ -5,8 +5,8 @@ the dome, the face on the heart by the heart), the triangles across the seam are
 part, and the blend between them is squeezed where the heart rises against a sinking chest wall. A
 triangle whose diagonal runs across that shear turns over, though the four corners of its quad, split by
 the other diagonal, stay on their side of the surface. The carriers' motion is known only once the thorax
-is built, so the thorax poses itself at the states it breathes through and flips, one at a time, the edge
-whose flip leaves the fewest triangles turned over across all of those poses. Flips never cross a region
+is built, so the thorax poses itself at the states it breathes through and flips, best first, the edges
+whose flips leave fewer triangles turned over across all of those poses. Flips never cross a region
 border (a lobe's fissure) and never make a sliver or a reversed triangle at rest; a flip keeps the mesh
 closed and its vertex count, so everything bound to the vertices is unchanged.
 """
@@ -189,17 +189,16 @@ def _quad(faces, incident, a: int, b: int):
     sharing = [f for f in incident[a] if b in faces[f]]
     if len(sharing) != 2:
         return None
-    corners = {}
+    c = d = None
     for f in sharing:
         row = faces[f].tolist()
         i = row.index(a)
         if row[(i + 1) % 3] == b:
-            corners["c"] = (f, row[(i + 2) % 3])
+            c = row[(i + 2) % 3]
         elif row[(i + 2) % 3] == b:
-            corners["d"] = (f, row[(i + 1) % 3])
-    if len(corners) != 2:
+            d = row[(i + 1) % 3]
+    if c is None or d is None:  # both faces turn the same way along the edge: not a consistent quad
         return None
-    c, d = corners["c"][1], corners["d"][1]
     if any(d in faces[f] for f in incident[c]):  # the new edge exists already: a flip would pinch the mesh
         return None
     return a, b, c, d
