@@ -205,6 +205,8 @@ class Thorax:
             log.info("lung triangulation fit: %d flips, %d turned-over (pose, face) pairs", len(flips), count)
             if count == 0 or round_ == FIT_ROUNDS:
                 break
+            report(f"flipping the lungs' edges where {count} triangle poses turn over (round {round_ + 1})",
+                   0.65 + 0.3 * min(1.0, (round_ + 1) / (FIT_ROUNDS + 1)))
             faces, new, _, _ = triangulation_fit.fit_flips(self.lungs.mesh.vertices, self.lungs.mesh.faces,
                                                           poses, regions, over)
             if not new:

@@ -191,9 +191,10 @@ def test_the_fold_detector_sees_a_fold_and_passes_a_bend():
     assert set(inverted_faces(grid, folded, faces).tolist()) == {8, 9}
 
 
-# The fractions lie between the ones the lungs' triangulation is fitted to (RV + 0.05 k), and beyond quiet
-# breathing they reach residual volume and TLC: no soft organ folds anywhere upright, nor supine (issue 3;
-# with one hemidiaphragm paralysed, or all of a quiet breath on the diaphragm, a few still fold).
+# Besides RV and TLC, the fractions lie between the ones the lungs' triangulation is fitted to (RV + 0.05 k),
+# so the fit is checked where it did not look: no soft organ folds anywhere upright, nor supine (issue 3;
+# with one hemidiaphragm paralysed, or all of a quiet breath on the diaphragm or the rib cage, a few still
+# fold).
 STYLES_THAT_HOLD = {"upright": {}, "supine": {"posture": "supine"}}
 _ABOVE_FRC = [0.0, 0.05, 0.1, 0.15, 0.2, 0.3, 0.36, 0.45, 0.6, 0.7, 0.8, 0.86, 0.94, 1.0]
 
