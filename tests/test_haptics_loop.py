@@ -52,7 +52,9 @@ def test_the_loop_renders_a_scripted_press_and_stops_cleanly(mode):
         loop.start()
         assert loop.running
         loop.attach(0, ScriptedStylus(_press_path(depth=0.002)))
-        assert eventually(lambda: loop.contact(0).depth > 0.0019, 30.0)
+        # Wait for the press's end, where the script holds: read on the way down (a loaded machine's late
+        # read once caught it 0.01 mm short), the force is that of a shallower press.
+        assert eventually(lambda: abs(loop.contact(0).depth - 0.002) < 1e-9, 30.0)
         contact = loop.contact(0)
         assert contact.organ_id == "box" and contact.tissue == "bone" and contact.engaged
         np.testing.assert_allclose(contact.force, (0.0, 0.0, K_BONE * 0.002), atol=1e-9)
@@ -93,7 +95,7 @@ def test_mouse_targets_reach_the_loop_and_lifting_releases_the_probe():
         now = time.monotonic()
         mouse.set_target((0.005, 0.0, 0.023), t=now)
         mouse.set_target((0.005, 0.0, 0.019), t=now + 0.05)
-        assert eventually(lambda: loop.contact(1).depth > 0.00099, 30.0)
+        assert eventually(lambda: abs(loop.contact(1).depth - 0.001) < 1e-9, 30.0)  # at rest, not on the way
         np.testing.assert_allclose(loop.contact(1).force, (0.0, 0.0, K_BONE * 0.001), atol=1e-9)
         np.testing.assert_allclose(loop.force(1), loop.contact(1).force)
         mouse.lift()
@@ -106,7 +108,8 @@ def test_slots_are_independent_and_a_disabled_slot_is_released():
     with HapticLoop(surfaces, slots=3) as loop:
         loop.attach(0, ScriptedStylus(_press_path(x=-0.01, depth=0.001)))
         loop.attach(2, ScriptedStylus(_press_path(x=0.01, depth=0.003)))
-        assert eventually(lambda: loop.contact(0).depth > 0.00099 and loop.contact(2).depth > 0.00299, 30.0)
+        assert eventually(lambda: abs(loop.contact(0).depth - 0.001) < 1e-9
+                          and abs(loop.contact(2).depth - 0.003) < 1e-9, 30.0)
         assert loop.contact(0).proxy[0] == pytest.approx(-0.01) and loop.contact(2).proxy[0] == pytest.approx(0.01)
         assert np.linalg.norm(loop.contact(2).force) == pytest.approx(3 * np.linalg.norm(loop.contact(0).force))
         loop.detach(2)
