@@ -14,15 +14,13 @@ closed and its vertex count, so everything bound to the vertices is unchanged.
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from scipy.sparse import coo_matrix
 
-from .geometry.cache import cache_directory
+from .geometry.cache import add_sources, cache_directory, write_atomically
 from .geometry.meshing import vertex_normals
 
 __all__ = ["EdgeFlip", "apply_flips", "cached_flips", "fit_flips", "fit_key", "store_flips", "turned_over"]
@@ -253,9 +251,8 @@ def fit_key(arrays, context: str) -> str:
     settings (``context``) and the source of the modules that move the tissue."""
     digest = hashlib.sha256(f"{context} numpy {np.__version__}".encode())
     root = Path(__file__).resolve().parent
-    for path in sorted(root.glob("*.py")) + sorted(root.glob("geometry/*.py")) + sorted(root.parent.glob("chainmail/*.py")):
-        digest.update(path.name.encode())
-        digest.update(path.read_bytes())
+    add_sources(digest, sorted(root.glob("*.py")) + sorted(root.glob("geometry/*.py"))
+                + sorted(root.parent.glob("chainmail/*.py")))
     for array in arrays:
         array = np.ascontiguousarray(array)
         digest.update(f"{array.dtype} {array.shape}".encode())
@@ -290,16 +287,7 @@ def store_flips(key: str, flips) -> None:
     if path is None:
         return
     table = np.array([(f.a, f.b, f.c, f.d) for f in flips], dtype=np.int64).reshape(-1, 4)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as handle:
-            np.save(handle, table)
-        os.replace(handle.name, path)
-    except OSError:
-        try:
-            os.unlink(handle.name)  # type: ignore[possibly-undefined]
-        except (OSError, NameError):
-            pass
+    write_atomically(path, lambda handle: np.save(handle, table))
 
 
 def _path(key: str) -> Path | None:

@@ -16,12 +16,13 @@ import tempfile
 import threading
 from collections.abc import Callable
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
 from .assemble import OrganRecord, ThoraxBuild, build_thorax_mm
 
-__all__ = ["cached_build", "cache_directory", "clear_memory_cache"]
+__all__ = ["add_sources", "cache_directory", "cached_build", "clear_memory_cache", "write_atomically"]
 
 _FORMAT = 1
 _memory: dict[str, ThoraxBuild] = {}
@@ -39,10 +40,30 @@ def cache_directory() -> Path | None:
 def _source_hash() -> str:
     digest = hashlib.sha256(f"format {_FORMAT} numpy {np.__version__}".encode())
     here = Path(__file__).resolve().parent
-    for path in sorted(here.glob("*.py")) + [here.parent / "ids.py"]:
+    add_sources(digest, sorted(here.glob("*.py")) + [here.parent / "ids.py"])
+    return digest.hexdigest()[:16]
+
+
+def add_sources(digest, paths) -> None:
+    """Feed each file's name and contents to ``digest``: editing any of them changes the key."""
+    for path in paths:
         digest.update(path.name.encode())
         digest.update(path.read_bytes())
-    return digest.hexdigest()[:16]
+
+
+def write_atomically(path: Path, write: Callable[[IO[bytes]], None]) -> None:
+    """``write`` a file beside ``path``, then rename it into place, so a reader never sees half a file; a
+    cache that cannot be written is ignored (it only saves time)."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as handle:
+            write(handle)
+        os.replace(handle.name, path)
+    except OSError:
+        try:
+            os.unlink(handle.name)  # type: ignore[possibly-undefined]
+        except (OSError, NameError):
+            pass
 
 
 def clear_memory_cache() -> None:
@@ -77,16 +98,7 @@ def _save(path: Path, build: ThoraxBuild) -> None:
         for prefix, mapping in (("lm", r.landmarks), ("vs", r.vertex_sets), ("at", r.attachments)):
             for key, value in mapping.items():
                 arrays[f"{organ_id}/{prefix}/{key}"] = value
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as handle:
-            np.savez(handle, **arrays)
-        os.replace(handle.name, path)
-    except OSError:
-        try:
-            os.unlink(handle.name)  # type: ignore[possibly-undefined]
-        except (OSError, NameError):
-            pass
+    write_atomically(path, lambda handle: np.savez(handle, **arrays))
 
 
 def _load(path: Path, sex: str) -> ThoraxBuild | None:
