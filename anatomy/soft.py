@@ -18,6 +18,7 @@ from chainmail import RIGID, Body, Material
 
 from .binding import CarrierSpace, SurfaceBinding
 from .cage import IDENTITY, RigidPose
+from .fold_guard import FoldGuard
 from .geometry.meshing import edges_of
 from .geometry.spatial import TriangleIndex
 from .harmonic import HarmonicBlend, RigidGroupBlend
@@ -466,6 +467,12 @@ class LungCoupler:
     VERTICAL_GAIN = 30.0
     #: The top of each lung (the apex) within this of its highest point anchors the glide paths' field.
     APEX_M = 0.015
+    #: How far mending a fold may move a vertex bound to the wall or the dome: within the contact tests'
+    #: 2 mm beyond the wall and 5 mm gap, since the smoothing pulls the surface inward.
+    FOLD_MEND_CAP_M = 0.003
+    #: ... and one bound to the heart, which at residual volume with all of the breath on the diaphragm
+    #: lifts the lung's face on it 40 mm past the free band beside it.
+    FOLD_MEND_CAP_HEART_M = 0.008
 
     def __init__(self, organs: Mapping[str, Organ], wall: CarrierSpace, wall_rest: np.ndarray,
                  floor: CarrierSpace, floor_rest: np.ndarray, heart: Organ, material: Material,
@@ -529,6 +536,18 @@ class LungCoupler:
         self.last_glide = np.zeros(len(self.glide.rows))
         self._deform = PressedDeform(self.body, self.mesh, material)
         self.last_result = None
+        self.fold_guard: FoldGuard | None = None
+
+    def watch_folds(self, faces: np.ndarray) -> None:
+        """Mend, every frame, any of ``faces`` (of the combined mesh) that turns over
+        (:class:`~anatomy.fold_guard.FoldGuard`); the anchored vertices never move."""
+        count = len(self.mesh.vertices)
+        movable = np.ones(count, dtype=bool)
+        movable[self.fixed] = False
+        cap = np.full(count, np.inf)
+        cap[self.sponsors] = self.FOLD_MEND_CAP_M
+        cap[self.on_heart] = self.FOLD_MEND_CAP_HEART_M
+        self.fold_guard = FoldGuard.build(self.mesh.vertices, self.mesh.faces, faces, movable, cap)
 
     @property
     def wall_rows(self) -> np.ndarray:
@@ -550,6 +569,9 @@ class LungCoupler:
         base = rest.copy()
         base[self.sponsors] = targets
         base[self.free] += self.blend.motion(motion, len(self.free))
+        if self.fold_guard is not None:
+            self.fold_guard.mend(base)
+            targets = base[self.sponsors]
         self.base = base
         self.last_result = self._deform(self.sponsors, targets, base, presses)
         _relax(self.body, base, pressed=bool(presses))

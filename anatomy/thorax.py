@@ -39,6 +39,7 @@ from . import kinematics, patterns, physiology, triangulation_fit
 from .binding import CarrierSpace
 from .cage import IDENTITY, RibCage, RigidPose
 from .containment import OrganGuard
+from .fold_guard import watched_faces
 from .heart_motion import HeartCarrier
 from .ids import rib_id
 from .measure import enclosed_volume
@@ -93,8 +94,10 @@ class Thorax:
     """A thorax breathing under a respiration pattern. See the module docstring for one frame's flow.
 
     ``fit_triangulation`` (the default) fits the lungs' edges to the motion before the first frame
-    (``anatomy.triangulation_fit``): a minute or two the first time for a geometry, then cached. Without
-    it the lungs keep their generated faces and some of their triangles turn over beyond quiet breathing."""
+    (``anatomy.triangulation_fit``): a minute or two the first time for a geometry, then cached; the faces
+    that still came near turning over are then watched every frame and mended (``anatomy.fold_guard``).
+    Without it the lungs keep their generated faces, have no fold guard, and some of their triangles turn
+    over beyond quiet breathing."""
 
     def __init__(self, organs: Mapping[str, Organ], materials: Mapping | None = None,
                  progress: Progress | None = None, fit_triangulation: bool = True) -> None:
@@ -129,10 +132,12 @@ class Thorax:
         self._guards = {organ: OrganGuard(organ, coupler, log) for organ, coupler in
                         (("cartilages", self.cartilages), ("diaphragm", self.diaphragm))}
         fit_key = self._lung_fit_key(chosen) if fit_triangulation else None
-        cached = triangulation_fit.cached_flips(fit_key) if fit_key else None
+        cached = triangulation_fit.cached_fit(fit_key) if fit_key else None
+        self._fold_watch: np.ndarray | None = None
         if cached:
-            self._set_lung_faces(triangulation_fit.apply_flips(Combined.of(self.organs, LUNG_IDS).faces, cached))
-        self.lung_flips: tuple[triangulation_fit.EdgeFlip, ...] = tuple(cached or ())
+            self._set_lung_faces(triangulation_fit.apply_flips(Combined.of(self.organs, LUNG_IDS).faces, cached[0]))
+            self._fold_watch = cached[1]
+        self.lung_flips: tuple[triangulation_fit.EdgeFlip, ...] = tuple(cached[0] if cached else ())
         self._build_lungs()
         self._exaggeration = 1.0
         self.time = 0.0
@@ -145,8 +150,11 @@ class Thorax:
         report("calibrating the diaphragm", 0.6)
         self._calibrate()
         if fit_key and cached is None:
-            self.lung_flips = tuple(self._fitted_lung_flips(report))
-            triangulation_fit.store_flips(fit_key, self.lung_flips)
+            flips, poses = self._fitted_lung_flips(report)
+            self.lung_flips = tuple(flips)
+            self._fold_watch = watched_faces(self.lungs.mesh.vertices, self.lungs.mesh.faces, poses)
+            self.lungs.watch_folds(self._fold_watch)
+            triangulation_fit.store_fit(fit_key, self.lung_flips, self._fold_watch)
         self._solve(self.pattern.volume_above_frc_ml(0.0), settle=True)
         if self.faults:
             # A model that cannot hold its rest shape is broken, not having a bad moment: refuse it.
@@ -176,6 +184,8 @@ class Thorax:
         self._wall_bones = RigidRows.of(bone_points)
         self._wall_bone_rows = np.concatenate(bone_rows) if bone_rows else np.zeros(0, dtype=np.int64)
         self._wall_positions = np.full((int(self._wall.offsets[-1]), 3), np.nan)
+        if self._fold_watch is not None:
+            self.lungs.watch_folds(self._fold_watch)
         # Each soft body's step is guarded: a failure in one holds that organ and the rest breathes on.
         self._guards["lungs"] = OrganGuard("lungs", self.lungs, log)
         self._lung_faces = {side: np.ascontiguousarray(self.organs[f"lung_{side}"].faces, dtype=np.int64)
@@ -188,20 +198,21 @@ class Thorax:
             [a for i in sorted(self.organs) for a in (self.organs[i].vertices, self.organs[i].faces)],
             f"{sorted(materials.items())} {FIT_STYLES} {FIT_FRACTION_STEP} {FIT_ROUNDS}")
 
-    def _fitted_lung_flips(self, report: Progress) -> list:
+    def _fitted_lung_flips(self, report: Progress) -> tuple[list, np.ndarray]:
         """Rounds of probing and flipping. A round's flips change the blend that carries the lungs' free
-        vertices, so each round is judged by the next round's probe, and the best triangulation seen is kept."""
+        vertices, so each round is judged by the next round's probe, and the best triangulation seen is kept.
+        Returns its flips and the lungs' probed poses with it."""
         # Region ids made distinct per lung, so no flip could ever join the two.
         regions = np.concatenate([_face_regions(self.organs[i]) + 1000 * k for k, i in enumerate(LUNG_IDS)])
         original = self.lungs.mesh.faces.copy()
         flips: list = []
-        best = (None, [])
+        best = (None, [], None)
         for round_ in range(FIT_ROUNDS + 1):
             poses = self._probe_lung_poses(report, round_)
             over = triangulation_fit.turned_over(self.lungs.mesh.vertices, poses, self.lungs.mesh.faces)
             count = int(over.sum())
             if best[0] is None or count < best[0]:
-                best = (count, list(flips))
+                best = (count, list(flips), poses)
             log.info("lung triangulation fit: %d flips, %d turned-over (pose, face) pairs", len(flips), count)
             if count == 0 or round_ == FIT_ROUNDS:
                 break
@@ -215,7 +226,7 @@ class Thorax:
             self._use_lung_faces(faces)
         if len(best[1]) != len(flips):
             self._use_lung_faces(triangulation_fit.apply_flips(original, best[1]))
-        return best[1]
+        return best[1], best[2]
 
     def _probe_lung_poses(self, report: Progress, round_: int) -> np.ndarray:
         """(K, N, 3) the lungs' vertices held at fractions from RV to TLC in each of ``FIT_STYLES``."""

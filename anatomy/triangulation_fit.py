@@ -14,6 +14,7 @@ closed and its vertex count, so everything bound to the vertices is unchanged.
 from __future__ import annotations
 
 import hashlib
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from scipy.sparse import coo_matrix
 from .geometry.cache import add_sources, cache_directory, write_atomically
 from .geometry.meshing import vertex_normals
 
-__all__ = ["EdgeFlip", "apply_flips", "cached_flips", "fit_flips", "fit_key", "store_flips", "turned_over"]
+__all__ = ["EdgeFlip", "apply_flips", "cached_fit", "facing", "fit_flips", "fit_key", "store_fit", "turned_over"]
 
 #: A flip may not make a triangle thinner than this (area over the longest edge squared; 0.43 is
 #: equilateral), so the fitted mesh shades as smoothly at rest as the generated one.
@@ -48,6 +49,13 @@ def turned_over(rest: np.ndarray, poses: np.ndarray, faces: np.ndarray,
     is turned over when its normal in the pose points against that. A bending surface turns its normals with
     its neighbourhood and passes; a fold turns a strip of triangles against the surface beside it.
     ``poses`` is (K, N, 3) or (N, 3); ``which`` defaults to every face."""
+    return facing(rest, poses, faces, which) <= 0.0
+
+
+def facing(rest: np.ndarray, poses: np.ndarray, faces: np.ndarray,
+           which: np.ndarray | None = None) -> np.ndarray:
+    """The cosine between each face's normal in each pose and its carried rest normal (see
+    :func:`turned_over`, which is this at most 0); shaped like :func:`turned_over`'s answer."""
     rest = np.asarray(rest, dtype=float)
     faces = np.asarray(faces, dtype=np.int64)
     poses = np.asarray(poses, dtype=float)
@@ -60,12 +68,12 @@ def turned_over(rest: np.ndarray, poses: np.ndarray, faces: np.ndarray,
         raise ValueError(f"poses: expected (K, {len(rest)}, 3) like rest, got {poses.shape}")
     which = np.arange(len(faces)) if which is None else np.asarray(which, dtype=np.int64)
     corners = np.unique(faces[which])
-    out = _turned_over(rest, poses, faces, which, faces[np.isin(faces, corners).any(axis=1)])
+    out = _facing(rest, poses, faces, which, faces[np.isin(faces, corners).any(axis=1)])
     return out[0] if single else out
 
 
-def _turned_over(rest, poses, faces, which, around) -> np.ndarray:
-    """:func:`turned_over` for faces ``which``, given ``around``: at least every face on their corners."""
+def _facing(rest, poses, faces, which, around) -> np.ndarray:
+    """:func:`facing` for faces ``which``, given ``around``: at least every face on their corners."""
     chosen = faces[which]
     corners, local = np.unique(chosen, return_inverse=True)
     local = local.reshape(chosen.shape)
@@ -90,7 +98,9 @@ def _turned_over(rest, poses, faces, which, around) -> np.ndarray:
     now = poses[:, chosen]
     now_normal = np.cross(now[:, :, 1] - now[:, :, 0], now[:, :, 2] - now[:, :, 0])
     carried = np.einsum("kfij,fj->kfi", rotation, rest_normal)
-    return np.einsum("kfi,kfi->kf", carried, now_normal) <= 0
+    lengths = np.linalg.norm(carried, axis=-1) * np.linalg.norm(now_normal, axis=-1)
+    # A face shrunk to nothing has no normal: cosine 0, turned over, as the plain dot product said.
+    return np.einsum("kfi,kfi->kf", carried, now_normal) / np.where(lengths > 0.0, lengths, np.inf)
 
 
 def apply_flips(faces: np.ndarray, flips) -> np.ndarray:
@@ -138,7 +148,7 @@ def fit_flips(rest: np.ndarray, faces: np.ndarray, poses: np.ndarray, regions: n
                 continue
             # A flip changes the edges at its four corners, so only the faces on those corners can turn.
             touched = np.unique(np.concatenate([incident[v] for v in quad]))
-            now = _turned_over(rest, poses, *_trial(faces, incident, quad, touched))
+            now = _facing(rest, poses, *_trial(faces, incident, quad, touched)) <= 0.0
             gain = int(over[:, touched].sum() - now.sum())
             if gain > 0:
                 gains.append((-gain, quad, touched))
@@ -149,7 +159,7 @@ def fit_flips(rest: np.ndarray, faces: np.ndarray, poses: np.ndarray, regions: n
             if changed[touched].any() or len(flips) >= max_flips:
                 continue
             _flip(faces, incident, *quad)
-            over[:, touched] = _turned_over(rest, poses, faces, touched, _around(faces, incident, touched))
+            over[:, touched] = _facing(rest, poses, faces, touched, _around(faces, incident, touched)) <= 0.0
             changed[np.unique(np.concatenate([incident[u] for u in np.unique(faces[touched])]))] = True
             flips.append(EdgeFlip(*map(int, quad)))
             made += 1
@@ -160,7 +170,7 @@ def fit_flips(rest: np.ndarray, faces: np.ndarray, poses: np.ndarray, regions: n
 
 def _trial(faces, incident, quad, touched):
     """The faces with ``quad`` flipped, the ``touched`` faces, and every face on their corners after the
-    flip (the arguments of :func:`_turned_over` after ``rest`` and ``poses``)."""
+    flip (the arguments of :func:`_facing` after ``rest`` and ``poses``)."""
     trial = faces.copy()
     moved = {v: list(incident[v]) for v in quad}
     _flip(trial, moved, *quad)
@@ -243,7 +253,7 @@ def _acceptable(rest, faces, incident, normals, regions, quad) -> bool:
 
 # ----------------------------------------------------------------------------- the fitted flips, cached
 
-_memory: dict[str, list[EdgeFlip]] = {}
+_memory: dict[str, tuple[list[EdgeFlip], np.ndarray]] = {}
 
 
 def fit_key(arrays, context: str) -> str:
@@ -260,36 +270,40 @@ def fit_key(arrays, context: str) -> str:
     return digest.hexdigest()[:20]
 
 
-def cached_flips(key: str) -> list[EdgeFlip] | None:
-    """The flips fitted for ``key`` earlier in this process or on this machine, or None."""
+def cached_fit(key: str) -> tuple[list[EdgeFlip], np.ndarray] | None:
+    """The flips fitted for ``key`` earlier in this process or on this machine, and the faces the fit found
+    could still turn over (``anatomy.fold_guard.watched_faces``), or None."""
     if key in _memory:
-        return list(_memory[key])
+        flips, watch = _memory[key]
+        return list(flips), watch.copy()
     path = _path(key)
     if path is None or not path.exists():
         return None
     try:
-        table = np.load(path, allow_pickle=False)
-    except (OSError, ValueError):
+        with np.load(path, allow_pickle=False) as stored:
+            table, watch = stored["flips"], stored["watch"]
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
         return None
-    if table.ndim != 2 or table.shape[1] != 4:
+    if table.ndim != 2 or table.shape[1] != 4 or watch.ndim != 1 or not np.issubdtype(watch.dtype, np.integer):
         return None
     flips = [EdgeFlip(*map(int, row)) for row in table]
-    _memory[key] = flips
-    return list(flips)
+    _memory[key] = (flips, watch.astype(np.int64))
+    return list(flips), watch.astype(np.int64)
 
 
-def store_flips(key: str, flips) -> None:
-    """Keep ``flips`` for ``key`` in memory and, where the geometry cache lives, on disk (a cache that
-    cannot be written only costs the next process the fit)."""
+def store_fit(key: str, flips, watch: np.ndarray) -> None:
+    """Keep ``flips`` and ``watch`` for ``key`` in memory and, where the geometry cache lives, on disk (a
+    cache that cannot be written only costs the next process the fit)."""
     flips = list(flips)
-    _memory[key] = flips
+    watch = np.asarray(watch, dtype=np.int64).copy()
+    _memory[key] = (flips, watch)
     path = _path(key)
     if path is None:
         return
     table = np.array([(f.a, f.b, f.c, f.d) for f in flips], dtype=np.int64).reshape(-1, 4)
-    write_atomically(path, lambda handle: np.save(handle, table))
+    write_atomically(path, lambda handle: np.savez(handle, flips=table, watch=watch))
 
 
 def _path(key: str) -> Path | None:
     directory = cache_directory()
-    return directory / f"lung-flips-{key}.npy" if directory is not None else None
+    return directory / f"lung-fit-{key}.npz" if directory is not None else None

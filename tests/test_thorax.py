@@ -193,8 +193,8 @@ def test_the_fold_detector_sees_a_fold_and_passes_a_bend():
 
 # Besides RV and TLC, the fractions lie between the ones the lungs' triangulation is fitted to (RV + 0.05 k),
 # so the fit is checked where it did not look: no soft organ folds anywhere upright, nor supine (issue 3;
-# with one hemidiaphragm paralysed, or all of a quiet breath on the diaphragm or the rib cage, a few still
-# fold).
+# with one hemidiaphragm paralysed, or all of a quiet breath on the diaphragm or the rib cage, the lungs
+# need the fold guard, below, and the heart and the diaphragm still fold at a few fractions).
 STYLES_THAT_HOLD = {"upright": {}, "supine": {"posture": "supine"}}
 _ABOVE_FRC = [0.0, 0.05, 0.1, 0.15, 0.2, 0.3, 0.36, 0.45, 0.6, 0.7, 0.8, 0.86, 0.94, 1.0]
 
@@ -213,6 +213,35 @@ def test_soft_organs_stay_closed_and_uninverted(thorax, style, fraction):
         assert not len(flipped), f"{organ_id}: {len(flipped)} triangles inverted at f={fraction} ({style})"
         if organ.closed:
             assert signed_volume(now, organ.faces) > 0
+    thorax.set_pattern("quiet")
+
+
+# With one hemidiaphragm paralysed, or all of a quiet breath on the diaphragm or on the rib cage, the fitted
+# triangulation still let a lung triangle turn over at these fractions; the fold guard mends them as they
+# happen. (The heart and the diaphragm still fold at a few: issue 3.)
+_MENDED = {"paralysis left": ({"paralysis": "left"}, [-0.314, -0.2, -0.12, -0.074, -0.05]),
+           "paralysis right": ({"paralysis": "right"}, [0.21, 0.23, 0.25]),
+           "all diaphragm": ({"ribcage_share": 0.0}, [-0.254, 0.33, 0.4, 0.47]),
+           "all rib cage": ({"ribcage_share": 1.0}, [-0.314, -0.29, -0.27])}
+
+
+@pytest.mark.parametrize(("style", "fraction"), [(s, f) for s, (_, fs) in _MENDED.items() for f in fs])
+def test_the_fold_guard_keeps_the_lungs_unfolded_in_the_other_breathing_styles(thorax, style, fraction):
+    def lung_folds() -> dict:
+        thorax.set_inspiration(fraction)
+        return {i: inverted_faces(thorax.organs[i].vertices, thorax.positions(i), thorax.organs[i].faces).tolist()
+                for i in LUNG_IDS}
+
+    thorax.set_pattern("quiet", **_MENDED[style][0])
+    guard = thorax.lungs.fold_guard
+    assert guard is not None and len(guard.watch) > 0
+    thorax.lungs.fold_guard = None
+    try:
+        unguarded = lung_folds()
+    finally:
+        thorax.lungs.fold_guard = guard
+    assert any(unguarded.values()), "without the guard the lungs did not fold here: the test shows nothing"
+    assert lung_folds() == {i: [] for i in LUNG_IDS}, f"f={fraction} ({style})"
     thorax.set_pattern("quiet")
 
 

@@ -5,7 +5,15 @@ import pytest
 import trimesh
 
 from anatomy import triangulation_fit
-from anatomy.triangulation_fit import EdgeFlip, apply_flips, cached_flips, fit_flips, store_flips, turned_over
+from anatomy.triangulation_fit import (
+    EdgeFlip,
+    apply_flips,
+    cached_fit,
+    facing,
+    fit_flips,
+    store_fit,
+    turned_over,
+)
 from tests.test_thorax import inverted_faces
 
 
@@ -45,6 +53,10 @@ def test_the_fold_test_is_the_one_the_thorax_tests_use():
     some = np.arange(100, 160)
     assert (turned_over(rest, poses, faces, some) == over[:, some]).all()
     assert (turned_over(rest, poses[1], faces) == over[1]).all()
+    cosines = facing(rest, poses, faces)
+    assert ((cosines <= 0) == over).all()
+    assert np.abs(cosines).max() <= 1.0 + 1e-12
+    assert np.allclose(facing(rest, rest, faces), 1.0)
 
 
 def test_a_flip_turns_back_the_triangle_that_a_dragged_corner_turned_over():
@@ -112,20 +124,23 @@ def test_bad_input_is_refused_by_name():
         apply_flips(faces, [EdgeFlip(0, 24, 1, 5)])
 
 
-def test_fitted_flips_are_kept_on_disk_and_a_damaged_file_is_ignored(tmp_path, monkeypatch):
+def test_fitted_flips_and_their_watch_list_are_kept_on_disk_and_a_damaged_file_is_ignored(tmp_path, monkeypatch):
     monkeypatch.setenv("RIBCAGE_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(triangulation_fit, "_memory", {})
     key = triangulation_fit.fit_key([np.arange(6.0)], "test")
     assert key != triangulation_fit.fit_key([np.arange(6.0) + 1], "test")
     assert key != triangulation_fit.fit_key([np.arange(6.0)], "other materials")
-    assert cached_flips(key) is None
+    assert cached_fit(key) is None
     flips = [EdgeFlip(1, 2, 3, 4), EdgeFlip(5, 6, 7, 8)]
-    store_flips(key, flips)
+    store_fit(key, flips, np.array([3, 9, 27]))
     monkeypatch.setattr(triangulation_fit, "_memory", {})
-    assert cached_flips(key) == flips
+    kept, watch = cached_fit(key)
+    assert kept == flips
+    assert watch.tolist() == [3, 9, 27] and watch.dtype == np.int64
     monkeypatch.setattr(triangulation_fit, "_memory", {})
-    (tmp_path / f"lung-flips-{key}.npy").write_bytes(b"not a numpy file")
-    assert cached_flips(key) is None
-    store_flips(key, [])
+    (tmp_path / f"lung-fit-{key}.npz").write_bytes(b"not a numpy file")
+    assert cached_fit(key) is None
+    store_fit(key, [], np.zeros(0, dtype=np.int64))
     monkeypatch.setattr(triangulation_fit, "_memory", {})
-    assert cached_flips(key) == []
+    kept, watch = cached_fit(key)
+    assert kept == [] and watch.tolist() == []

@@ -1,0 +1,273 @@
+"""Catching a soft surface's folds as they happen and smoothing them out.
+
+The fitted triangulation (:mod:`anatomy.triangulation_fit`) leaves the lungs unfolded in the breathing styles
+used every day, but a few triangles still turn over when one hemidiaphragm is paralysed or when a breath is
+made by the diaphragm or the rib cage alone: corners in the blend near the heart that the heart lifts past
+their neighbours, and the last row of the base dragged past the costal rows beside it by a descending dome.
+The faces that can turn are found once, from the poses the fit probes (every face that came within
+``WATCH_COS`` of turning, and the faces around them); each frame the guard tests only those, with the same
+test as :func:`anatomy.triangulation_fit.turned_over`, and where one is turned over it moves the corners around
+it toward their neighbours' mean, a few times, until none is. Corners held to a surface move only a few
+millimetres (``cap_m``, per corner), so a lung stays on its chest wall; free corners move as far as the
+smoothing takes them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from .triangulation_fit import facing
+
+__all__ = ["FoldGuard", "watched_faces"]
+
+#: Faces whose normal came within this cosine of turning over in a probed pose are watched.
+WATCH_COS = 0.5
+#: Rings of faces around those that are watched too, since smoothing one fold can push its neighbour over.
+WATCH_RINGS = 2
+#: A watched face is mended when its normal is this close to turning over (a margin for the incremental
+#: rotation the kernel tracks, which can lag the exact one by a little after a jump in pose).
+MEND_COS = 0.02
+#: Smoothing rounds at most per frame, and how far each moves a corner toward its neighbours' mean.
+MEND_ROUNDS = 20
+MEND_STEP = 0.5
+#: Rings of corners around a turned-over face that one smoothing round moves.
+MEND_RINGS = 1
+#: Most iterations of the rotation tracker per face and frame; it starts from the last frame's rotation and
+#: stops once a step turns it by less than ``ROTATION_TOLERANCE`` radians, which moves a face's cosine by
+#: far less than ``MEND_COS`` (tracking to a nanoradian took 2 ms a frame while breathing).
+ROTATION_ITERATIONS = 100
+ROTATION_TOLERANCE = 1e-3
+
+
+def watched_faces(rest: np.ndarray, faces: np.ndarray, poses: np.ndarray, min_cos: float = WATCH_COS,
+                  rings: int = WATCH_RINGS) -> np.ndarray:
+    """Sorted ids of the faces that came within ``min_cos`` of turning over in any of ``poses`` (K, N, 3),
+    with ``rings`` rings of faces around them."""
+    faces = np.asarray(faces, dtype=np.int64)
+    close = np.flatnonzero((facing(rest, poses, faces) < min_cos).any(axis=0))
+    return _grown(faces, close, rings, len(rest))
+
+
+def _grown(faces: np.ndarray, chosen: np.ndarray, rings: int, vertex_count: int) -> np.ndarray:
+    taken = np.zeros(len(faces), dtype=bool)
+    taken[chosen] = True
+    for _ in range(rings):
+        corners = np.zeros(vertex_count, dtype=bool)
+        corners[faces[taken].ravel()] = True
+        taken |= corners[faces].any(axis=1)
+    return np.flatnonzero(taken)
+
+
+@dataclass
+class FoldGuard:
+    """Watches ``watch`` faces of one surface and mends those that turn over (see the module's notes)."""
+
+    faces: np.ndarray
+    watch: np.ndarray
+    movable: np.ndarray
+    """(N,) bool: corners the mending may move (the anchored ones stay put)."""
+    cap_m: np.ndarray
+    """(N,) how far mending may move each corner (infinite for a free one)."""
+    neighbour_start: np.ndarray
+    neighbours: np.ndarray
+    rest_edges: np.ndarray
+    rest_normals: np.ndarray
+    rotations: np.ndarray
+    """(F, 4) per face, the quaternion of the last rotation found (the tracker's warm start)."""
+    incident_start: np.ndarray
+    incident: np.ndarray
+    last_mended: int = 0
+    """Faces found turned over in the last :meth:`mend` (before mending)."""
+    last_unmended: int = 0
+    """Faces still turned over in the pose the last :meth:`mend` kept (0 unless its rounds ran out)."""
+
+    @staticmethod
+    def build(rest: np.ndarray, faces: np.ndarray, watch: np.ndarray, movable: np.ndarray,
+              cap_m: np.ndarray) -> FoldGuard:
+        """``movable``: (N,) bool, the corners mending may move; ``cap_m``: (N,) how far each may move
+        (``np.inf`` for a free corner; a corner held to a surface should stay near it)."""
+        rest = np.asarray(rest, dtype=np.float64)
+        faces = np.asarray(faces, dtype=np.int64)
+        watch = np.unique(np.asarray(watch, dtype=np.int64))
+        movable = np.asarray(movable, dtype=bool)
+        cap_m = np.asarray(cap_m, dtype=np.float64)
+        if rest.ndim != 2 or rest.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+            raise ValueError(f"rest and faces: expected (N, 3) and (F, 3), got {rest.shape} and {faces.shape}")
+        if faces.size and (faces.min() < 0 or faces.max() >= len(rest)):
+            raise ValueError(f"faces: corner ids must lie in 0..{len(rest) - 1}")
+        if watch.size and (watch[0] < 0 or watch[-1] >= len(faces)):
+            raise ValueError(f"watch: face ids must lie in 0..{len(faces) - 1}")
+        if movable.shape != (len(rest),):
+            raise ValueError(f"movable: expected ({len(rest)},) booleans, got shape {movable.shape}")
+        if cap_m.shape != (len(rest),) or np.isnan(cap_m).any() or (cap_m < 0.0).any():
+            raise ValueError(f"cap_m: expected ({len(rest)},) distances >= 0 (inf for no cap), got shape "
+                             f"{cap_m.shape} with smallest {np.nanmin(cap_m, initial=np.inf)}")
+        edges = np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+        edges = np.unique(np.sort(edges, axis=1), axis=0)
+        both = np.vstack([edges, edges[:, ::-1]])
+        both = both[np.argsort(both[:, 0], kind="stable")]
+        neighbour_start = np.searchsorted(both[:, 0], np.arange(len(rest) + 1)).astype(np.int64)
+        neighbours = np.ascontiguousarray(both[:, 1])
+        rest_edges = np.ascontiguousarray(rest[neighbours] - rest[both[:, 0]])
+        normals = np.cross(rest[faces[:, 1]] - rest[faces[:, 0]], rest[faces[:, 2]] - rest[faces[:, 0]])
+        length = np.linalg.norm(normals, axis=1)
+        normals = normals / np.where(length > 0.0, length, 1.0)[:, None]
+        rotations = np.zeros((len(faces), 4))
+        rotations[:, 0] = 1.0
+        by_corner = np.argsort(faces.ravel(), kind="stable")
+        incident_start = np.searchsorted(faces.ravel()[by_corner], np.arange(len(rest) + 1)).astype(np.int64)
+        return FoldGuard(faces, watch, movable, cap_m, neighbour_start, neighbours, rest_edges,
+                         np.ascontiguousarray(normals), rotations, incident_start, by_corner // 3)
+
+    def turned(self, positions: np.ndarray, which: np.ndarray | None = None,
+               min_cos: float = 0.0) -> np.ndarray:
+        """Ids among ``which`` (default: the watched faces) whose normal is within ``min_cos`` of turning
+        over relative to the surface around them (``min_cos`` 0: turned over, as ``turned_over``)."""
+        positions = self._checked(positions)
+        which = self.watch if which is None else np.ascontiguousarray(which, dtype=np.int64)
+        found = np.empty(len(which), dtype=np.int64)
+        count = _turned_kernel(positions, self.rest_edges, self.neighbour_start, self.neighbours, self.faces,
+                               which, self.rest_normals, self.rotations, float(min_cos), ROTATION_ITERATIONS,
+                               ROTATION_TOLERANCE, found)
+        return found[:count]
+
+    def mend(self, positions: np.ndarray) -> None:
+        """Smooth ``positions`` (N, 3) in place until no watched face is turned over, or the rounds run out;
+        then the round with the fewest turned-over faces is kept (so mending never makes a pose worse)."""
+        positions = self._checked(positions)
+        bad = self.turned(positions, self.watch, MEND_COS)
+        self.last_mended = len(bad)
+        self.last_unmended = len(bad)
+        if not len(bad):
+            return
+        start = positions.copy()
+        best = start
+        capped = np.isfinite(self.cap_m)
+        counts = np.diff(self.neighbour_start).astype(np.float64)
+        owners = np.repeat(np.arange(len(positions)), np.diff(self.neighbour_start))
+        for _ in range(MEND_ROUNDS):
+            corners = np.zeros(len(positions), dtype=bool)
+            corners[self.faces[bad].ravel()] = True
+            for _ in range(MEND_RINGS):
+                corners[self.neighbours[corners[owners]]] = True
+            moving = np.flatnonzero(corners & self.movable)
+            if not len(moving):
+                break
+            mean = _neighbour_sums(positions, self.neighbour_start, self.neighbours, moving) / counts[moving, None]
+            positions[moving] += MEND_STEP * (mean - positions[moving])
+            held = moving[capped[moving]]
+            offset = positions[held] - start[held]
+            distance = np.linalg.norm(offset, axis=1)
+            over = distance > self.cap_m[held]
+            held, offset, distance = held[over], offset[over], distance[over]
+            positions[held] = start[held] + offset * (self.cap_m[held] / distance)[:, None]
+            # Faces beyond the watch list may turn as their corners move, so they are tested too.
+            near = np.unique(self.incident[_rows_of(self.incident_start, moving)])
+            bad = self.turned(positions, np.union1d(self.watch, near), MEND_COS)
+            if len(bad) < self.last_unmended:
+                best = positions.copy()
+                self.last_unmended = len(bad)
+            if not len(bad):
+                break
+        positions[:] = best
+
+    def _checked(self, positions: np.ndarray) -> np.ndarray:
+        if not (isinstance(positions, np.ndarray) and positions.dtype == np.float64
+                and positions.shape == (len(self.movable), 3) and positions.flags.c_contiguous):
+            raise ValueError(f"positions: expected a C-contiguous float64 array of shape ({len(self.movable)}, 3), "
+                             f"got {getattr(positions, 'shape', type(positions).__name__)}")
+        return positions
+
+
+def _rows_of(start: np.ndarray, items: np.ndarray) -> np.ndarray:
+    """The concatenated CSR rows ``start[i]:start[i + 1]`` of ``items``."""
+    lengths = start[items + 1] - start[items]
+    offsets = np.repeat(start[items] - np.cumsum(lengths) + lengths, lengths)
+    return offsets + np.arange(int(lengths.sum()))
+
+
+@numba.njit(cache=True, nogil=True)
+def _neighbour_sums(positions, start, neighbours, items):
+    sums = np.zeros((len(items), 3))
+    for row in range(len(items)):
+        v = items[row]
+        for k in range(start[v], start[v + 1]):
+            for axis in range(3):
+                sums[row, axis] += positions[neighbours[k], axis]
+    return sums
+
+
+@numba.njit(cache=True, nogil=True)
+def _turned_kernel(positions, rest_edges, start, neighbours, faces, which, rest_normals, rotations, min_cos,
+                   iterations, tolerance, found):
+    """For each face in ``which``: the rotation that best carries the rest edges around its corners onto
+    their present ones (tracked from ``rotations``, the last frame's, by the iteration of Mueller et al.,
+    "A robust method to extract the rotational part of deformations", 2016), then whether the face's present
+    normal lies within ``min_cos`` of turning against its carried rest normal. Writes those faces to
+    ``found`` and returns how many."""
+    count = 0
+    a = np.empty((3, 3))
+    for slot in range(len(which)):
+        face = which[slot]
+        a[:] = 0.0
+        # a = sum over the corners' edges of (present edge) (rest edge)^T
+        for c in range(3):
+            v = faces[face, c]
+            for k in range(start[v], start[v + 1]):
+                u = neighbours[k]
+                for i in range(3):
+                    now = positions[u, i] - positions[v, i]
+                    for j in range(3):
+                        a[i, j] += now * rest_edges[k, j]
+        w, x, y, z = rotations[face, 0], rotations[face, 1], rotations[face, 2], rotations[face, 3]
+        for _ in range(iterations):
+            r00 = 1.0 - 2.0 * (y * y + z * z)
+            r01 = 2.0 * (x * y - z * w)
+            r02 = 2.0 * (x * z + y * w)
+            r10 = 2.0 * (x * y + z * w)
+            r11 = 1.0 - 2.0 * (x * x + z * z)
+            r12 = 2.0 * (y * z - x * w)
+            r20 = 2.0 * (x * z - y * w)
+            r21 = 2.0 * (y * z + x * w)
+            r22 = 1.0 - 2.0 * (x * x + y * y)
+            # The turn that best aligns the rotation's columns with a's: sum of their cross products.
+            ox = (r10 * a[2, 0] - r20 * a[1, 0]) + (r11 * a[2, 1] - r21 * a[1, 1]) + (r12 * a[2, 2] - r22 * a[1, 2])
+            oy = (r20 * a[0, 0] - r00 * a[2, 0]) + (r21 * a[0, 1] - r01 * a[2, 1]) + (r22 * a[0, 2] - r02 * a[2, 2])
+            oz = (r00 * a[1, 0] - r10 * a[0, 0]) + (r01 * a[1, 1] - r11 * a[0, 1]) + (r02 * a[1, 2] - r12 * a[0, 2])
+            alignment = abs(r00 * a[0, 0] + r10 * a[1, 0] + r20 * a[2, 0] + r01 * a[0, 1] + r11 * a[1, 1]
+                            + r21 * a[2, 1] + r02 * a[0, 2] + r12 * a[1, 2] + r22 * a[2, 2]) + 1e-300
+            ox /= alignment
+            oy /= alignment
+            oz /= alignment
+            angle = np.sqrt(ox * ox + oy * oy + oz * oz)
+            if angle < tolerance:
+                break
+            s = np.sin(0.5 * angle) / angle
+            c = np.cos(0.5 * angle)
+            px, py, pz = ox * s, oy * s, oz * s
+            w, x, y, z = (c * w - px * x - py * y - pz * z, c * x + px * w + py * z - pz * y,
+                          c * y - px * z + py * w + pz * x, c * z + px * y - py * x + pz * w)
+            norm = np.sqrt(w * w + x * x + y * y + z * z)
+            w, x, y, z = w / norm, x / norm, y / norm, z / norm
+        rotations[face, 0], rotations[face, 1], rotations[face, 2], rotations[face, 3] = w, x, y, z
+        nx, ny, nz = rest_normals[face, 0], rest_normals[face, 1], rest_normals[face, 2]
+        cx = (1.0 - 2.0 * (y * y + z * z)) * nx + 2.0 * (x * y - z * w) * ny + 2.0 * (x * z + y * w) * nz
+        cy = 2.0 * (x * y + z * w) * nx + (1.0 - 2.0 * (x * x + z * z)) * ny + 2.0 * (y * z - x * w) * nz
+        cz = 2.0 * (x * z - y * w) * nx + 2.0 * (y * z + x * w) * ny + (1.0 - 2.0 * (x * x + y * y)) * nz
+        i0, i1, i2 = faces[face, 0], faces[face, 1], faces[face, 2]
+        e1x = positions[i1, 0] - positions[i0, 0]
+        e1y = positions[i1, 1] - positions[i0, 1]
+        e1z = positions[i1, 2] - positions[i0, 2]
+        e2x = positions[i2, 0] - positions[i0, 0]
+        e2y = positions[i2, 1] - positions[i0, 1]
+        e2z = positions[i2, 2] - positions[i0, 2]
+        mx = e1y * e2z - e1z * e2y
+        my = e1z * e2x - e1x * e2z
+        mz = e1x * e2y - e1y * e2x
+        if cx * mx + cy * my + cz * mz <= min_cos * np.sqrt(mx * mx + my * my + mz * mz):
+            found[count] = face
+            count += 1
+    return count
