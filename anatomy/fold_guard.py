@@ -9,7 +9,7 @@ The faces that can turn are found once, from the poses the fit probes (every fac
 test as :func:`anatomy.triangulation_fit.turned_over`, and where one is turned over it moves the corners around
 it toward their neighbours' mean, a few times, until none is. Corners held to a surface move only a few
 millimetres (``cap_m``, per corner), so a lung stays on its chest wall; free corners move as far as the
-smoothing takes them.
+smoothing takes them. The diaphragm and the heart have guards of their own, found the same way.
 """
 
 from __future__ import annotations
@@ -25,8 +25,10 @@ __all__ = ["FoldGuard", "watched_faces"]
 
 #: Faces whose normal came within this cosine of turning over in a probed pose are watched.
 WATCH_COS = 0.5
-#: Rings of faces around those that are watched too, since smoothing one fold can push its neighbour over.
-WATCH_RINGS = 2
+#: Rings of faces around those that are watched too: the probes hold the breath only every 0.05 of the
+#: inspiratory capacity, and a neighbour can come nearer turning over between them. (Faces beside the
+#: corners a mend moves are tested as it goes, watched or not.)
+WATCH_RINGS = 1
 #: A watched face is mended when its normal is this close to turning over (a margin for the incremental
 #: rotation the kernel tracks, which can lag the exact one by a little after a jump in pose).
 MEND_COS = 0.02
@@ -79,6 +81,8 @@ class FoldGuard:
     """(F, 4) per face, the quaternion of the last rotation found (the tracker's warm start)."""
     incident_start: np.ndarray
     incident: np.ndarray
+    _watch_corners: np.ndarray
+    _watch_local: np.ndarray
     last_mended: int = 0
     """Faces found turned over in the last :meth:`mend` (before mending)."""
     last_unmended: int = 0
@@ -120,25 +124,30 @@ class FoldGuard:
         by_corner = np.argsort(faces.ravel(), kind="stable")
         incident_start = np.searchsorted(faces.ravel()[by_corner], np.arange(len(rest) + 1)).astype(np.int64)
         return FoldGuard(faces, watch, movable, cap_m, neighbour_start, neighbours, rest_edges,
-                         np.ascontiguousarray(normals), rotations, incident_start, by_corner // 3)
+                         np.ascontiguousarray(normals), rotations, incident_start, by_corner // 3,
+                         *_corners_of(faces, watch))
 
     def turned(self, positions: np.ndarray, which: np.ndarray | None = None,
                min_cos: float = 0.0) -> np.ndarray:
         """Ids among ``which`` (default: the watched faces) whose normal is within ``min_cos`` of turning
         over relative to the surface around them (``min_cos`` 0: turned over, as ``turned_over``)."""
         positions = self._checked(positions)
-        which = self.watch if which is None else np.ascontiguousarray(which, dtype=np.int64)
+        if which is None:
+            which, corners, local = self.watch, self._watch_corners, self._watch_local
+        else:
+            which = np.ascontiguousarray(which, dtype=np.int64)
+            corners, local = _corners_of(self.faces, which)
         found = np.empty(len(which), dtype=np.int64)
         count = _turned_kernel(positions, self.rest_edges, self.neighbour_start, self.neighbours, self.faces,
-                               which, self.rest_normals, self.rotations, float(min_cos), ROTATION_ITERATIONS,
-                               ROTATION_TOLERANCE, found)
+                               which, corners, local, self.rest_normals, self.rotations, float(min_cos),
+                               ROTATION_ITERATIONS, ROTATION_TOLERANCE, found)
         return found[:count]
 
     def mend(self, positions: np.ndarray) -> None:
         """Smooth ``positions`` (N, 3) in place until no watched face is turned over, or the rounds run out;
         then the round with the fewest turned-over faces is kept (so mending never makes a pose worse)."""
         positions = self._checked(positions)
-        bad = self.turned(positions, self.watch, MEND_COS)
+        bad = self.turned(positions, None, MEND_COS)
         self.last_mended = len(bad)
         self.last_unmended = len(bad)
         if not len(bad):
@@ -182,6 +191,12 @@ class FoldGuard:
         return positions
 
 
+def _corners_of(faces: np.ndarray, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct corners of faces ``which``, and each face's corners as rows into them."""
+    corners, local = np.unique(faces[which], return_inverse=True)
+    return corners.astype(np.int64), np.ascontiguousarray(local.reshape(-1, 3), dtype=np.int64)
+
+
 def _rows_of(start: np.ndarray, items: np.ndarray) -> np.ndarray:
     """The concatenated CSR rows ``start[i]:start[i + 1]`` of ``items``."""
     lengths = start[items + 1] - start[items]
@@ -201,27 +216,45 @@ def _neighbour_sums(positions, start, neighbours, items):
 
 
 @numba.njit(cache=True, nogil=True)
-def _turned_kernel(positions, rest_edges, start, neighbours, faces, which, rest_normals, rotations, min_cos,
-                   iterations, tolerance, found):
-    """For each face in ``which``: the rotation that best carries the rest edges around its corners onto
-    their present ones (tracked from ``rotations``, the last frame's, by the iteration of Mueller et al.,
-    "A robust method to extract the rotational part of deformations", 2016), then whether the face's present
-    normal lies within ``min_cos`` of turning against its carried rest normal. Writes those faces to
-    ``found`` and returns how many."""
+def _turned_kernel(positions, rest_edges, start, neighbours, faces, which, corners, local, rest_normals,
+                   rotations, min_cos, iterations, tolerance, found):
+    """For each face in ``which`` (its corners: rows ``local`` into ``corners``): the rotation that best
+    carries the rest edges around its corners onto their present ones (tracked from ``rotations``, the last
+    frame's, by the iteration of Mueller et al., "A robust method to extract the rotational part of
+    deformations", 2016), then whether the face's present normal lies within ``min_cos`` of turning against
+    its carried rest normal. Writes those faces to ``found`` and returns how many."""
+    # Each corner's sum over its edges of (present edge) (rest edge)^T, shared by the faces on it.
+    per_corner = np.zeros((len(corners), 3, 3))
+    for row in range(len(corners)):
+        v = corners[row]
+        for k in range(start[v], start[v + 1]):
+            u = neighbours[k]
+            for i in range(3):
+                now = positions[u, i] - positions[v, i]
+                for j in range(3):
+                    per_corner[row, i, j] += now * rest_edges[k, j]
     count = 0
     a = np.empty((3, 3))
     for slot in range(len(which)):
         face = which[slot]
-        a[:] = 0.0
-        # a = sum over the corners' edges of (present edge) (rest edge)^T
-        for c in range(3):
-            v = faces[face, c]
-            for k in range(start[v], start[v + 1]):
-                u = neighbours[k]
-                for i in range(3):
-                    now = positions[u, i] - positions[v, i]
-                    for j in range(3):
-                        a[i, j] += now * rest_edges[k, j]
+        for i in range(3):
+            for j in range(3):
+                a[i, j] = per_corner[local[slot, 0], i, j] + per_corner[local[slot, 1], i, j] \
+                    + per_corner[local[slot, 2], i, j]
+        i0, i1, i2 = faces[face, 0], faces[face, 1], faces[face, 2]
+        e1x = positions[i1, 0] - positions[i0, 0]
+        e1y = positions[i1, 1] - positions[i0, 1]
+        e1z = positions[i1, 2] - positions[i0, 2]
+        e2x = positions[i2, 0] - positions[i0, 0]
+        e2y = positions[i2, 1] - positions[i0, 1]
+        e2z = positions[i2, 2] - positions[i0, 2]
+        mx = e1y * e2z - e1z * e2y
+        my = e1z * e2x - e1x * e2z
+        mz = e1x * e2y - e1y * e2x
+        length = np.sqrt(mx * mx + my * my + mz * mz)
+        if length > 0.0:
+            mx, my, mz = mx / length, my / length, mz / length
+        nx, ny, nz = rest_normals[face, 0], rest_normals[face, 1], rest_normals[face, 2]
         w, x, y, z = rotations[face, 0], rotations[face, 1], rotations[face, 2], rotations[face, 3]
         for _ in range(iterations):
             r00 = 1.0 - 2.0 * (y * y + z * z)
@@ -252,22 +285,12 @@ def _turned_kernel(positions, rest_edges, start, neighbours, faces, which, rest_
                           c * y - px * z + py * w + pz * x, c * z + px * y - py * x + pz * w)
             norm = np.sqrt(w * w + x * x + y * y + z * z)
             w, x, y, z = w / norm, x / norm, y / norm, z / norm
-        rotations[face, 0], rotations[face, 1], rotations[face, 2], rotations[face, 3] = w, x, y, z
-        nx, ny, nz = rest_normals[face, 0], rest_normals[face, 1], rest_normals[face, 2]
         cx = (1.0 - 2.0 * (y * y + z * z)) * nx + 2.0 * (x * y - z * w) * ny + 2.0 * (x * z + y * w) * nz
         cy = 2.0 * (x * y + z * w) * nx + (1.0 - 2.0 * (x * x + z * z)) * ny + 2.0 * (y * z - x * w) * nz
         cz = 2.0 * (x * z - y * w) * nx + 2.0 * (y * z + x * w) * ny + (1.0 - 2.0 * (x * x + y * y)) * nz
-        i0, i1, i2 = faces[face, 0], faces[face, 1], faces[face, 2]
-        e1x = positions[i1, 0] - positions[i0, 0]
-        e1y = positions[i1, 1] - positions[i0, 1]
-        e1z = positions[i1, 2] - positions[i0, 2]
-        e2x = positions[i2, 0] - positions[i0, 0]
-        e2y = positions[i2, 1] - positions[i0, 1]
-        e2z = positions[i2, 2] - positions[i0, 2]
-        mx = e1y * e2z - e1z * e2y
-        my = e1z * e2x - e1x * e2z
-        mz = e1x * e2y - e1y * e2x
-        if cx * mx + cy * my + cz * mz <= min_cos * np.sqrt(mx * mx + my * my + mz * mz):
+        cosine = cx * mx + cy * my + cz * mz
+        rotations[face, 0], rotations[face, 1], rotations[face, 2], rotations[face, 3] = w, x, y, z
+        if length == 0.0 or cosine <= min_cos:
             found[count] = face
             count += 1
     return count

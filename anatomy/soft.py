@@ -330,6 +330,11 @@ class DiaphragmCoupler:
     #: gain volume on expiration. Past the cap the summits fall short of their commands, and the readouts
     #: show it.
     MAX_ROLL_RAD = float(np.radians(40.0))
+    #: A muscle vertex this close to an attached one rides the attachment with it. The generated mesh has
+    #: three such vertices under 1 mm from the costal margin; left to the blend, the one by cartilage 7 was
+    #: pushed across the margin's edge, and its sliver turned over from f = 0.17 to 0.27 with the right
+    #: hemidiaphragm paralysed (no smoothing of the free vertex could turn it back).
+    MARGIN_SNAP_M = 0.001
 
     def __init__(self, organ: Organ, organs: Mapping[str, Organ], material: Material) -> None:
         self.organ = organ
@@ -340,12 +345,15 @@ class DiaphragmCoupler:
         self.body.set_material(tendon, RIGID)
         attached = {carrier: np.asarray(ix, dtype=np.int64) for carrier, ix in organ.attachments.items()}
         taken = set(tendon.tolist())
-        self.groups: list[tuple[str, np.ndarray, SurfaceBinding | None]] = []
+        members: dict[str, np.ndarray] = {}
         for carrier, indices in attached.items():
             indices = np.array([i for i in indices.tolist() if i not in taken], dtype=np.int64)
             taken.update(indices.tolist())
-            if not len(indices):
-                continue
+            if len(indices):
+                members[carrier] = indices
+        self._snap_to_margin(members, tendon)
+        self.groups: list[tuple[str, np.ndarray, SurfaceBinding | None]] = []
+        for carrier, indices in members.items():
             deforms = organs[carrier].group == "cartilages"
             follower = _surface_follower(organ.vertices[indices], organs[carrier]) if deforms else None
             self.groups.append((carrier, indices, follower))
@@ -381,6 +389,35 @@ class DiaphragmCoupler:
         self.hinge = np.array([0.5 * (self.apex["left"][0] + self.apex["right"][0]), float(front[:, 1].max()),
                                self.centre[2]])
         self.last_result = None
+        self.fold_guard: FoldGuard | None = None
+
+    def _snap_to_margin(self, members: dict[str, np.ndarray], tendon: np.ndarray) -> None:
+        """Muscle vertices within ``MARGIN_SNAP_M`` of an attached one join its attachment (``members``,
+        carrier to vertices, changed in place)."""
+        rest = self.organ.vertices
+        if not members:
+            return
+        attached = np.concatenate(list(members.values()))
+        owner = np.repeat(np.arange(len(members)), [len(v) for v in members.values()])
+        muscle = np.setdiff1d(np.arange(len(rest)), np.concatenate([tendon, attached]))
+        if not len(muscle):
+            return
+        distance = np.linalg.norm(rest[muscle][:, None, :] - rest[attached][None, :, :], axis=2)
+        close = distance.min(axis=1) < self.MARGIN_SNAP_M
+        nearest_owner = owner[distance.argmin(axis=1)]
+        for k, carrier in enumerate(list(members)):
+            joining = muscle[close & (nearest_owner == k)]
+            if len(joining):
+                members[carrier] = np.concatenate([members[carrier], joining])
+
+    def watch_folds(self, faces: np.ndarray) -> None:
+        """Mend, every frame, any of ``faces`` that turns over (:class:`~anatomy.fold_guard.FoldGuard`) by
+        moving the muscle's free vertices; the tendon, the margin and the crura stay on their carriers."""
+        count = len(self.organ.vertices)
+        movable = np.zeros(count, dtype=bool)
+        movable[self.free] = True
+        self.fold_guard = FoldGuard.build(self.organ.vertices, self.organ.faces, faces, movable,
+                                          np.full(count, np.inf))
 
     def tendon_pose(self, descent_left_m: float, descent_right_m: float, forward_m: float) -> RigidPose:
         """Rigid tendon pose that lowers each dome's summit by its side's amount (a paralysed side's is
@@ -430,6 +467,8 @@ class DiaphragmCoupler:
         base[self.free] += self.blend.motion(group_poses, np.vstack(loose_motion) if loose_motion else
                                              np.zeros((0, 3)))
         base[self.sponsors] = targets
+        if self.fold_guard is not None:
+            self.fold_guard.mend(base)
         self.base = base
         self.last_result = self._deform(self.sponsors, targets, base, presses)
         _relax(self.body, base, pressed=bool(presses))

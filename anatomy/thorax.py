@@ -39,7 +39,7 @@ from . import kinematics, patterns, physiology, triangulation_fit
 from .binding import CarrierSpace
 from .cage import IDENTITY, RibCage, RigidPose
 from .containment import OrganGuard
-from .fold_guard import watched_faces
+from .fold_guard import FoldGuard, watched_faces
 from .heart_motion import HeartCarrier
 from .ids import rib_id
 from .measure import enclosed_volume
@@ -72,6 +72,12 @@ EXAGGERATION_RANGE = (1.0, 10.0)
 #: Largest dome descent (or rise) the model commands, m: deep breaths reach 6-10 cm in life (Wade 1954);
 #: past it the lungs fall short of the pattern's volume, and the readouts show it.
 MAX_DOME_DESCENT_M = 0.10
+#: Per soft body, the cosine below which a face that came near turning over in the fit's probes is watched
+#: by its fold guard (``anatomy.fold_guard``). The heart's shape follows the diaphragm's ChainMail state,
+#: which depends a little on the path to a pose, so the probes see its folds less well: a face that never
+#: went below 0.73 in them turned over at f = -0.11 with the left side paralysed. It has a wider net.
+WATCH_COS = {"lungs": 0.5, "diaphragm": 0.5, "heart": 0.8}
+
 #: Organs a stylus can dent: the soft ChainMail bodies. Bone, the heart (carried by the diaphragm, see
 #: anatomy.heart_motion) and the stiff cartilages are felt but do not visibly give.
 DENTABLE_IDS = ("lung_L", "lung_R", "diaphragm")
@@ -133,10 +139,9 @@ class Thorax:
                         (("cartilages", self.cartilages), ("diaphragm", self.diaphragm))}
         fit_key = self._lung_fit_key(chosen) if fit_triangulation else None
         cached = triangulation_fit.cached_fit(fit_key) if fit_key else None
-        self._fold_watch: np.ndarray | None = None
+        self.heart_fold_guard: FoldGuard | None = None
         if cached:
             self._set_lung_faces(triangulation_fit.apply_flips(Combined.of(self.organs, LUNG_IDS).faces, cached[0]))
-            self._fold_watch = cached[1]
         self.lung_flips: tuple[triangulation_fit.EdgeFlip, ...] = tuple(cached[0] if cached else ())
         self._build_lungs()
         self._exaggeration = 1.0
@@ -152,9 +157,12 @@ class Thorax:
         if fit_key and cached is None:
             flips, poses = self._fitted_lung_flips(report)
             self.lung_flips = tuple(flips)
-            self._fold_watch = watched_faces(self.lungs.mesh.vertices, self.lungs.mesh.faces, poses)
-            self.lungs.watch_folds(self._fold_watch)
-            triangulation_fit.store_fit(fit_key, self.lung_flips, self._fold_watch)
+            meshes = {"lungs": (self.lungs.mesh.vertices, self.lungs.mesh.faces),
+                      **{i: (self.organs[i].vertices, self.organs[i].faces) for i in ("diaphragm", "heart")}}
+            cached = (flips, {name: watched_faces(*meshes[name], poses[name], WATCH_COS[name]) for name in meshes})
+            triangulation_fit.store_fit(fit_key, self.lung_flips, cached[1])
+        if cached:
+            self._watch_folds(cached[1])
         self._solve(self.pattern.volume_above_frc_ml(0.0), settle=True)
         if self.faults:
             # A model that cannot hold its rest shape is broken, not having a bad moment: refuse it.
@@ -184,8 +192,6 @@ class Thorax:
         self._wall_bones = RigidRows.of(bone_points)
         self._wall_bone_rows = np.concatenate(bone_rows) if bone_rows else np.zeros(0, dtype=np.int64)
         self._wall_positions = np.full((int(self._wall.offsets[-1]), 3), np.nan)
-        if self._fold_watch is not None:
-            self.lungs.watch_folds(self._fold_watch)
         # Each soft body's step is guarded: a failure in one holds that organ and the rest breathes on.
         self._guards["lungs"] = OrganGuard("lungs", self.lungs, log)
         self._lung_faces = {side: np.ascontiguousarray(self.organs[f"lung_{side}"].faces, dtype=np.int64)
@@ -198,18 +204,18 @@ class Thorax:
             [a for i in sorted(self.organs) for a in (self.organs[i].vertices, self.organs[i].faces)],
             f"{sorted(materials.items())} {FIT_STYLES} {FIT_FRACTION_STEP} {FIT_ROUNDS}")
 
-    def _fitted_lung_flips(self, report: Progress) -> tuple[list, np.ndarray]:
+    def _fitted_lung_flips(self, report: Progress) -> tuple[list, dict[str, np.ndarray]]:
         """Rounds of probing and flipping. A round's flips change the blend that carries the lungs' free
         vertices, so each round is judged by the next round's probe, and the best triangulation seen is kept.
-        Returns its flips and the lungs' probed poses with it."""
+        Returns its flips and the probed poses with it (:meth:`_probe_poses`)."""
         # Region ids made distinct per lung, so no flip could ever join the two.
         regions = np.concatenate([_face_regions(self.organs[i]) + 1000 * k for k, i in enumerate(LUNG_IDS)])
         original = self.lungs.mesh.faces.copy()
         flips: list = []
         best = (None, [], None)
         for round_ in range(FIT_ROUNDS + 1):
-            poses = self._probe_lung_poses(report, round_)
-            over = triangulation_fit.turned_over(self.lungs.mesh.vertices, poses, self.lungs.mesh.faces)
+            poses = self._probe_poses(report, round_)
+            over = triangulation_fit.turned_over(self.lungs.mesh.vertices, poses["lungs"], self.lungs.mesh.faces)
             count = int(over.sum())
             if best[0] is None or count < best[0]:
                 best = (count, list(flips), poses)
@@ -219,7 +225,7 @@ class Thorax:
             report(f"flipping the lungs' edges where {count} triangle poses turn over (round {round_ + 1})",
                    0.65 + 0.3 * min(1.0, (round_ + 1) / (FIT_ROUNDS + 1)))
             faces, new, _, _ = triangulation_fit.fit_flips(self.lungs.mesh.vertices, self.lungs.mesh.faces,
-                                                          poses, regions, over)
+                                                          poses["lungs"], regions, over)
             if not new:
                 break
             flips += new
@@ -228,9 +234,10 @@ class Thorax:
             self._use_lung_faces(triangulation_fit.apply_flips(original, best[1]))
         return best[1], best[2]
 
-    def _probe_lung_poses(self, report: Progress, round_: int) -> np.ndarray:
-        """(K, N, 3) the lungs' vertices held at fractions from RV to TLC in each of ``FIT_STYLES``."""
-        poses = []
+    def _probe_poses(self, report: Progress, round_: int) -> dict[str, np.ndarray]:
+        """(K, N, 3) the lungs' (combined), the diaphragm's and the heart's vertices, held at fractions from
+        RV to TLC in each of ``FIT_STYLES``."""
+        poses: dict[str, list] = {"lungs": [], "diaphragm": [], "heart": []}
         for k, style in enumerate(FIT_STYLES):
             report(f"fitting the lungs' triangulation (round {round_ + 1}, style {k + 1} of {len(FIT_STYLES)})",
                    0.65 + 0.3 * min(1.0, (round_ * len(FIT_STYLES) + k) / ((FIT_ROUNDS + 1) * len(FIT_STYLES))))
@@ -241,11 +248,26 @@ class Thorax:
             low = -volumes.erv_ml / volumes.ic_ml
             for fraction in np.append(np.arange(low, 1.0, FIT_FRACTION_STEP), 1.0):
                 self._solve(float(fraction) * volumes.ic_ml, settle=True)
-                poses.append(self.lungs.body.positions.copy())
+                poses["lungs"].append(self.lungs.body.positions.copy())
+                poses["diaphragm"].append(self._deformable["diaphragm"].copy())
+                poses["heart"].append(self._deformable["heart"].copy())
         self.pattern = patterns.make_pattern("quiet")
         self._reset_bodies()
         self._feedback_ml = 0.0
-        return np.stack(poses)
+        return {name: np.stack(each) for name, each in poses.items()}
+
+    def _watch_folds(self, watches: Mapping[str, np.ndarray]) -> None:
+        """Guard the lungs, the diaphragm and the heart against folds at the ``watches`` faces
+        (``anatomy.fold_guard``; a body missing from ``watches`` is not guarded)."""
+        if "lungs" in watches:
+            self.lungs.watch_folds(watches["lungs"])
+        if "diaphragm" in watches:
+            self.diaphragm.watch_folds(watches["diaphragm"])
+        if "heart" in watches:
+            heart = self.organs["heart"]
+            # Its underside rides the diaphragm and stays there, so the diaphragm never enters it.
+            self.heart_fold_guard = FoldGuard.build(heart.vertices, heart.faces, watches["heart"],
+                                                self.heart.share < 1.0, np.full(len(heart.vertices), np.inf))
 
     def _set_lung_faces(self, faces: np.ndarray) -> None:
         """Give the lungs ``faces``: the combined mesh's (``soft.Combined`` of ``LUNG_IDS``), same vertices."""
@@ -386,6 +408,8 @@ class Thorax:
         guards["diaphragm"].step(tendon, poses, deformable, [p for p in presses if p.organ_id == "diaphragm"])
         deformable["diaphragm"] = guards["diaphragm"].positions()
         deformable["heart"] = self.heart.pose(self.organs["diaphragm"].vertices, deformable["diaphragm"])
+        if self.heart_fold_guard is not None:
+            self.heart_fold_guard.mend(deformable["heart"])
         # One buffer, rewritten in the same rows every frame; the rows no binding reads stay NaN.
         wall = self._wall_positions
         wall[self._wall_bone_rows] = self._wall_bones.pose(poses)

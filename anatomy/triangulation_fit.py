@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import zipfile
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -253,7 +254,7 @@ def _acceptable(rest, faces, incident, normals, regions, quad) -> bool:
 
 # ----------------------------------------------------------------------------- the fitted flips, cached
 
-_memory: dict[str, tuple[list[EdgeFlip], np.ndarray]] = {}
+_memory: dict[str, tuple[list[EdgeFlip], dict[str, np.ndarray]]] = {}
 
 
 def fit_key(arrays, context: str) -> str:
@@ -270,38 +271,42 @@ def fit_key(arrays, context: str) -> str:
     return digest.hexdigest()[:20]
 
 
-def cached_fit(key: str) -> tuple[list[EdgeFlip], np.ndarray] | None:
-    """The flips fitted for ``key`` earlier in this process or on this machine, and the faces the fit found
-    could still turn over (``anatomy.fold_guard.watched_faces``), or None."""
+def cached_fit(key: str) -> tuple[list[EdgeFlip], dict[str, np.ndarray]] | None:
+    """The flips fitted for ``key`` earlier in this process or on this machine, and per soft body the faces
+    the fit found could still turn over (``anatomy.fold_guard.watched_faces``), or None."""
     if key in _memory:
-        flips, watch = _memory[key]
-        return list(flips), watch.copy()
+        flips, watches = _memory[key]
+        return list(flips), {name: faces.copy() for name, faces in watches.items()}
     path = _path(key)
     if path is None or not path.exists():
         return None
     try:
         with np.load(path, allow_pickle=False) as stored:
-            table, watch = stored["flips"], stored["watch"]
+            table = stored["flips"]
+            watches = {name[len("watch_"):]: stored[name] for name in stored.files if name.startswith("watch_")}
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
         return None
-    if table.ndim != 2 or table.shape[1] != 4 or watch.ndim != 1 or not np.issubdtype(watch.dtype, np.integer):
+    if table.ndim != 2 or table.shape[1] != 4 or any(
+            faces.ndim != 1 or not np.issubdtype(faces.dtype, np.integer) for faces in watches.values()):
         return None
     flips = [EdgeFlip(*map(int, row)) for row in table]
-    _memory[key] = (flips, watch.astype(np.int64))
-    return list(flips), watch.astype(np.int64)
+    watches = {name: faces.astype(np.int64) for name, faces in watches.items()}
+    _memory[key] = (flips, watches)
+    return list(flips), {name: faces.copy() for name, faces in watches.items()}
 
 
-def store_fit(key: str, flips, watch: np.ndarray) -> None:
-    """Keep ``flips`` and ``watch`` for ``key`` in memory and, where the geometry cache lives, on disk (a
-    cache that cannot be written only costs the next process the fit)."""
+def store_fit(key: str, flips, watches: Mapping[str, np.ndarray]) -> None:
+    """Keep ``flips`` and the ``watches`` (per soft body, face ids) for ``key`` in memory and, where the
+    geometry cache lives, on disk (a cache that cannot be written only costs the next process the fit)."""
     flips = list(flips)
-    watch = np.asarray(watch, dtype=np.int64).copy()
-    _memory[key] = (flips, watch)
+    watches = {name: np.asarray(faces, dtype=np.int64).copy() for name, faces in watches.items()}
+    _memory[key] = (flips, watches)
     path = _path(key)
     if path is None:
         return
     table = np.array([(f.a, f.b, f.c, f.d) for f in flips], dtype=np.int64).reshape(-1, 4)
-    write_atomically(path, lambda handle: np.savez(handle, flips=table, watch=watch))
+    arrays = {f"watch_{name}": faces for name, faces in watches.items()}
+    write_atomically(path, lambda handle: np.savez(handle, flips=table, **arrays))
 
 
 def _path(key: str) -> Path | None:

@@ -217,31 +217,50 @@ def test_soft_organs_stay_closed_and_uninverted(thorax, style, fraction):
 
 
 # With one hemidiaphragm paralysed, or all of a quiet breath on the diaphragm or on the rib cage, the fitted
-# triangulation still let a lung triangle turn over at these fractions; the fold guard mends them as they
-# happen. (The heart and the diaphragm still fold at a few: issue 3.)
-_MENDED = {"paralysis left": ({"paralysis": "left"}, [-0.314, -0.2, -0.12, -0.074, -0.05]),
-           "paralysis right": ({"paralysis": "right"}, [0.21, 0.23, 0.25]),
-           "all diaphragm": ({"ribcage_share": 0.0}, [-0.254, 0.33, 0.4, 0.47]),
-           "all rib cage": ({"ribcage_share": 1.0}, [-0.314, -0.29, -0.27])}
+# triangulation still let a lung or heart triangle turn over at these fractions; the fold guards mend them
+# as they happen.
+_MENDED = {"paralysis left": ({"paralysis": "left"}, [-0.314, -0.2, -0.12, -0.074, -0.054]),
+           "paralysis right": ({"paralysis": "right"}, [0.206, 0.226]),
+           "all diaphragm": ({"ribcage_share": 0.0}, [-0.314, -0.294, 0.33, 0.4, 0.44]),
+           "all rib cage": ({"ribcage_share": 1.0}, [-0.314, -0.294, -0.274])}
+
+
+def _soft_folds(thorax: Thorax, fraction: float) -> dict:
+    thorax.set_inspiration(fraction)
+    return {i: inverted_faces(thorax.organs[i].vertices, thorax.positions(i), thorax.organs[i].faces).tolist()
+            for i in thorax.deformable_ids}
 
 
 @pytest.mark.parametrize(("style", "fraction"), [(s, f) for s, (_, fs) in _MENDED.items() for f in fs])
-def test_the_fold_guard_keeps_the_lungs_unfolded_in_the_other_breathing_styles(thorax, style, fraction):
-    def lung_folds() -> dict:
-        thorax.set_inspiration(fraction)
-        return {i: inverted_faces(thorax.organs[i].vertices, thorax.positions(i), thorax.organs[i].faces).tolist()
-                for i in LUNG_IDS}
-
+def test_the_fold_guards_keep_the_soft_organs_unfolded_in_the_other_breathing_styles(thorax, style, fraction):
     thorax.set_pattern("quiet", **_MENDED[style][0])
-    guard = thorax.lungs.fold_guard
-    assert guard is not None and len(guard.watch) > 0
-    thorax.lungs.fold_guard = None
+    guards = (thorax.lungs.fold_guard, thorax.diaphragm.fold_guard, thorax.heart_fold_guard)
+    assert all(g is not None and len(g.watch) > 0 for g in guards)
+    thorax.lungs.fold_guard = thorax.diaphragm.fold_guard = thorax.heart_fold_guard = None
     try:
-        unguarded = lung_folds()
+        unguarded = _soft_folds(thorax, fraction)
     finally:
-        thorax.lungs.fold_guard = guard
-    assert any(unguarded.values()), "without the guard the lungs did not fold here: the test shows nothing"
-    assert lung_folds() == {i: [] for i in LUNG_IDS}, f"f={fraction} ({style})"
+        thorax.lungs.fold_guard, thorax.diaphragm.fold_guard, thorax.heart_fold_guard = guards
+    assert any(unguarded.values()), "without the guards nothing folded here: the test shows nothing"
+    assert _soft_folds(thorax, fraction) == {i: [] for i in thorax.deformable_ids}, f"f={fraction} ({style})"
+    thorax.set_pattern("quiet")
+
+
+def test_a_diaphragm_vertex_a_hair_from_the_costal_margin_rides_it(thorax):
+    diaphragm = thorax.diaphragm
+    rest = diaphragm.organ.vertices
+    attached = np.concatenate([np.asarray(v) for v in diaphragm.organ.attachments.values()])
+    muscle = np.setdiff1d(np.arange(len(rest)), np.concatenate([attached, diaphragm.tendon]))
+    gap = np.linalg.norm(rest[muscle][:, None] - rest[attached][None], axis=2).min(axis=1)
+    close = muscle[gap < diaphragm.MARGIN_SNAP_M]
+    assert len(close) == 3
+    assert set(close.tolist()) <= set(diaphragm.sponsors.tolist())
+    assert not set(close.tolist()) & set(diaphragm.free.tolist())
+    # The sliver beside cartilage 7 that such a vertex made turned over with the right side paralysed.
+    thorax.set_pattern("quiet", paralysis="right")
+    for fraction in (0.17, 0.21, 0.25):
+        thorax.set_inspiration(fraction)
+        assert not len(inverted_faces(rest, thorax.positions("diaphragm"), diaphragm.organ.faces)), fraction
     thorax.set_pattern("quiet")
 
 

@@ -132,15 +132,15 @@ def test_fitted_flips_and_their_watch_list_are_kept_on_disk_and_a_damaged_file_i
     assert key != triangulation_fit.fit_key([np.arange(6.0)], "other materials")
     assert cached_fit(key) is None
     flips = [EdgeFlip(1, 2, 3, 4), EdgeFlip(5, 6, 7, 8)]
-    store_fit(key, flips, np.array([3, 9, 27]))
+    store_fit(key, flips, {"lungs": np.array([3, 9, 27]), "heart": np.array([5])})
     monkeypatch.setattr(triangulation_fit, "_memory", {})
-    kept, watch = cached_fit(key)
+    kept, watches = cached_fit(key)
     assert kept == flips
-    assert watch.tolist() == [3, 9, 27] and watch.dtype == np.int64
+    assert {name: faces.tolist() for name, faces in watches.items()} == {"lungs": [3, 9, 27], "heart": [5]}
+    assert all(faces.dtype == np.int64 for faces in watches.values())
     monkeypatch.setattr(triangulation_fit, "_memory", {})
     (tmp_path / f"lung-fit-{key}.npz").write_bytes(b"not a numpy file")
     assert cached_fit(key) is None
-    store_fit(key, [], np.zeros(0, dtype=np.int64))
+    store_fit(key, [], {})
     monkeypatch.setattr(triangulation_fit, "_memory", {})
-    kept, watch = cached_fit(key)
-    assert kept == [] and watch.tolist() == []
+    assert cached_fit(key) == ([], {})
