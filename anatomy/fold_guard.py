@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from .geometry.meshing import face_normals, vertex_neighbours
 from .triangulation_fit import facing
 
 __all__ = ["FoldGuard", "watched_faces"]
@@ -109,16 +110,10 @@ class FoldGuard:
         if cap_m.shape != (len(rest),) or np.isnan(cap_m).any() or (cap_m < 0.0).any():
             raise ValueError(f"cap_m: expected ({len(rest)},) distances >= 0 (inf for no cap), got shape "
                              f"{cap_m.shape} with smallest {np.nanmin(cap_m, initial=np.inf)}")
-        edges = np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-        edges = np.unique(np.sort(edges, axis=1), axis=0)
-        both = np.vstack([edges, edges[:, ::-1]])
-        both = both[np.argsort(both[:, 0], kind="stable")]
-        neighbour_start = np.searchsorted(both[:, 0], np.arange(len(rest) + 1)).astype(np.int64)
-        neighbours = np.ascontiguousarray(both[:, 1])
-        rest_edges = np.ascontiguousarray(rest[neighbours] - rest[both[:, 0]])
-        normals = np.cross(rest[faces[:, 1]] - rest[faces[:, 0]], rest[faces[:, 2]] - rest[faces[:, 0]])
-        length = np.linalg.norm(normals, axis=1)
-        normals = normals / np.where(length > 0.0, length, 1.0)[:, None]
+        neighbour_start, neighbours = vertex_neighbours(len(rest), faces)
+        owners = np.repeat(np.arange(len(rest)), np.diff(neighbour_start))
+        rest_edges = np.ascontiguousarray(rest[neighbours] - rest[owners])
+        normals = face_normals(rest, faces)
         rotations = np.zeros((len(faces), 4))
         rotations[:, 0] = 1.0
         by_corner = np.argsort(faces.ravel(), kind="stable")

@@ -610,7 +610,8 @@ class LungCoupler:
         base[self.free] += self.blend.motion(motion, len(self.free))
         if self.fold_guard is not None:
             self.fold_guard.mend(base)
-            targets = base[self.sponsors]
+            if self.fold_guard.last_mended:
+                targets = base[self.sponsors]
         self.base = base
         self.last_result = self._deform(self.sponsors, targets, base, presses)
         _relax(self.body, base, pressed=bool(presses))
