@@ -9,7 +9,8 @@ The faces that can turn are found once, from the poses the fit probes (every fac
 test as :func:`anatomy.triangulation_fit.turned_over`, and where one is turned over it moves the corners around
 it toward their neighbours' mean, a few times, until none is. Corners held to a surface move only a few
 millimetres (``cap_m``, per corner), so a lung stays on its chest wall; free corners move as far as the
-smoothing takes them. The diaphragm and the heart have guards of their own, found the same way.
+smoothing takes them. A pose that smoothing cannot mend is smoothed once more from the start, over a wider
+neighbourhood and with the caps doubled, which costs only the rare frames that need it. The diaphragm and the heart have guards of their own, found the same way.
 """
 
 from __future__ import annotations
@@ -38,6 +39,14 @@ MEND_ROUNDS = 20
 MEND_STEP = 0.5
 #: Rings of corners around a turned-over face that one smoothing round moves.
 MEND_RINGS = 1
+#: Where that leaves a face turned over, the pose is smoothed again from the start with more rounds, more
+#: rings and caps this many times larger. With all of a breath on the diaphragm, at f = -0.274, the dome
+#: lifts the right lung's base 13 mm past the free row 11 mm above it, beside the heart; a 3 mm cap on its
+#: dome-bound corner could not turn its face back, 6 mm with two rings and 40 rounds did, and left the
+#: base at most 2.5 mm off the dome (1 mm at rest). A wider first smoothing would cost every mended frame.
+ESCALATED_ROUNDS = 40
+ESCALATED_RINGS = 2
+ESCALATED_CAP_FACTOR = 2.0
 #: Most iterations of the rotation tracker per face and frame; it starts from the last frame's rotation and
 #: stops once a step turns it by less than ``ROTATION_TOLERANCE`` radians, which moves a face's cosine by
 #: far less than ``MEND_COS`` (tracking to a nanoradian took 2 ms a frame while breathing).
@@ -140,7 +149,8 @@ class FoldGuard:
 
     def mend(self, positions: np.ndarray) -> None:
         """Smooth ``positions`` (N, 3) in place until no watched face is turned over, or the rounds run out;
-        then the round with the fewest turned-over faces is kept (so mending never makes a pose worse)."""
+        then the round with the fewest turned-over faces is kept (so mending never makes a pose worse).
+        A pose the first smoothing cannot mend is smoothed again from the start, wider (``ESCALATED_*``)."""
         positions = self._checked(positions)
         bad = self.turned(positions, None, MEND_COS)
         self.last_mended = len(bad)
@@ -148,14 +158,30 @@ class FoldGuard:
         if not len(bad):
             return
         start = positions.copy()
-        best = start
-        capped = np.isfinite(self.cap_m)
+        best, left = self._smoothed(positions, start, bad, MEND_ROUNDS, MEND_RINGS, self.cap_m)
+        if left:
+            positions[:] = start
+            wider, wider_left = self._smoothed(positions, start, bad, ESCALATED_ROUNDS, ESCALATED_RINGS,
+                                               ESCALATED_CAP_FACTOR * self.cap_m)
+            if wider_left < left:
+                best, left = wider, wider_left
+        self.last_unmended = left
+        positions[:] = best
+
+    def _smoothed(self, positions: np.ndarray, start: np.ndarray, bad: np.ndarray, rounds: int, rings: int,
+                  cap_m: np.ndarray) -> tuple[np.ndarray, int]:
+        """Up to ``rounds`` rounds smoothing ``positions`` (changed) from ``start``, where the ``bad`` faces
+        are turned over, moving their corners and ``rings`` rings around them, each at most ``cap_m`` from
+        ``start``. Returns the round with the fewest turned-over faces (``start`` if none has fewer than
+        ``bad``) and that count."""
+        best, fewest = start, len(bad)
+        capped = np.isfinite(cap_m)
         counts = np.diff(self.neighbour_start).astype(np.float64)
         owners = np.repeat(np.arange(len(positions)), np.diff(self.neighbour_start))
-        for _ in range(MEND_ROUNDS):
+        for _ in range(rounds):
             corners = np.zeros(len(positions), dtype=bool)
             corners[self.faces[bad].ravel()] = True
-            for _ in range(MEND_RINGS):
+            for _ in range(rings):
                 corners[self.neighbours[corners[owners]]] = True
             moving = np.flatnonzero(corners & self.movable)
             if not len(moving):
@@ -165,18 +191,17 @@ class FoldGuard:
             held = moving[capped[moving]]
             offset = positions[held] - start[held]
             distance = np.linalg.norm(offset, axis=1)
-            over = distance > self.cap_m[held]
+            over = distance > cap_m[held]
             held, offset, distance = held[over], offset[over], distance[over]
-            positions[held] = start[held] + offset * (self.cap_m[held] / distance)[:, None]
+            positions[held] = start[held] + offset * (cap_m[held] / distance)[:, None]
             # Faces beyond the watch list may turn as their corners move, so they are tested too.
             near = np.unique(self.incident[_rows_of(self.incident_start, moving)])
             bad = self.turned(positions, np.union1d(self.watch, near), MEND_COS)
-            if len(bad) < self.last_unmended:
-                best = positions.copy()
-                self.last_unmended = len(bad)
+            if len(bad) < fewest:
+                best, fewest = positions.copy(), len(bad)
             if not len(bad):
                 break
-        positions[:] = best
+        return best, fewest
 
     def _checked(self, positions: np.ndarray) -> np.ndarray:
         if not (isinstance(positions, np.ndarray) and positions.dtype == np.float64

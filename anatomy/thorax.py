@@ -66,6 +66,12 @@ log = logging.getLogger(__name__)
 VOLUME_FEEDBACK_GAIN = 0.5
 #: Extra solves when the pose is set directly (set_inspiration), so a held pose is settled at once.
 SETTLE_ITERATIONS = 12
+#: set_inspiration walks the volume to the held one in steps of at most this share of the inspiratory
+#: capacity, settling each, as a breath would. The soft bodies' ChainMail states remember a little of the
+#: path to a pose, and the fold guards mend what breathing brings; jumped in one step from f = 0.23 with
+#: the right side paralysed to residual volume with all of the breath on the diaphragm, five right-lung
+#: triangles were left turned over, and none when walked there.
+HOLD_STEP = 0.05
 #: Binding reach: lung vertices farther than this from the chest wall or diaphragm are a geometry bug.
 BINDING_REACH_M = 0.02
 EXAGGERATION_RANGE = (1.0, 10.0)
@@ -311,7 +317,12 @@ class Thorax:
             raise ValueError(f"set_inspiration: fraction {fraction!r} is out of range; allowed {low:.3f} (RV) to 1 (TLC)")
         with self._lock:
             self._held_fraction = float(fraction)
-            self._solve(float(fraction) * volumes.ic_ml, settle=True)
+            # From the last volume, within this pattern's range (the last pattern's may have been wider).
+            start = float(np.clip(self._target_above_frc_ml, -volumes.erv_ml, volumes.ic_ml))
+            target = float(fraction) * volumes.ic_ml
+            steps = max(1, math.ceil(abs(target - start) / (HOLD_STEP * volumes.ic_ml) - 1e-9))
+            for volume in np.linspace(start, target, steps + 1)[1:]:
+                self._solve(float(volume), settle=True)
 
     def advance(self, dt: float) -> None:
         """Step the breathing by ``dt`` seconds (held poses stay put)."""

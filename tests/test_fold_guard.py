@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from anatomy.fold_guard import MEND_COS, FoldGuard, watched_faces
+from anatomy import fold_guard
+from anatomy.fold_guard import ESCALATED_CAP_FACTOR, MEND_COS, FoldGuard, watched_faces
 from anatomy.triangulation_fit import facing
 
 
@@ -127,7 +128,27 @@ def test_mending_that_cannot_cure_a_fold_never_leaves_the_pose_worse():
     guard.mend(kept)
     assert guard.last_mended == before and 0 < guard.last_unmended <= before
     assert int((facing(rest, kept, faces) <= MEND_COS).sum()) == guard.last_unmended
-    assert np.linalg.norm(kept - pose, axis=1).max() <= 1e-4 + 1e-12
+    assert np.linalg.norm(kept - pose, axis=1).max() <= ESCALATED_CAP_FACTOR * 1e-4 + 1e-12
+
+
+def test_a_fold_the_first_smoothing_cannot_mend_is_mended_wider_within_the_larger_caps(monkeypatch):
+    rest, faces = _sphere()
+    pose = _dragged(rest, faces, 40)
+    # Every corner may move 0.03 (a fifth of an edge): too little for the first smoothing.
+    cap = np.full(len(rest), 0.03)
+    monkeypatch.setattr(fold_guard, "ESCALATED_CAP_FACTOR", 1.0)
+    guard = _guard(rest, faces, cap_m=cap)
+    kept = pose.copy()
+    guard.mend(kept)
+    assert guard.last_mended == 2 and guard.last_unmended == 2
+    assert (kept == pose).all()
+    monkeypatch.undo()
+    guard = _guard(rest, faces, cap_m=cap)
+    mended = pose.copy()
+    guard.mend(mended)
+    assert (guard.last_mended, guard.last_unmended) == (2, 0)
+    assert (facing(rest, mended, faces) > MEND_COS).all()
+    assert np.linalg.norm(mended - pose, axis=1).max() <= ESCALATED_CAP_FACTOR * 0.03 + 1e-12
 
 
 def test_bad_input_is_refused_by_name():

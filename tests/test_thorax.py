@@ -221,7 +221,7 @@ def test_soft_organs_stay_closed_and_uninverted(thorax, style, fraction):
 # as they happen.
 _MENDED = {"paralysis left": ({"paralysis": "left"}, [-0.314, -0.2, -0.12, -0.074, -0.054]),
            "paralysis right": ({"paralysis": "right"}, [0.206, 0.226]),
-           "all diaphragm": ({"ribcage_share": 0.0}, [-0.314, -0.294, 0.33, 0.4, 0.44]),
+           "all diaphragm": ({"ribcage_share": 0.0}, [-0.314, -0.294, -0.274, 0.33, 0.4, 0.44]),
            "all rib cage": ({"ribcage_share": 1.0}, [-0.314, -0.294, -0.274])}
 
 
