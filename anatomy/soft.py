@@ -507,7 +507,8 @@ class LungCoupler:
     #: The top of each lung (the apex) within this of its highest point anchors the glide paths' field.
     APEX_M = 0.015
     #: How far mending a fold may move a vertex bound to the wall or the dome: within the contact tests'
-    #: 2 mm beyond the wall and 5 mm gap, since the smoothing pulls the surface inward.
+    #: 2 mm beyond the wall and 5 mm gap, since the smoothing pulls the surface inward. (A pose the first
+    #: smoothing cannot mend gets twice this; the one such pose in the fit's styles was left 2.5 mm off.)
     FOLD_MEND_CAP_M = 0.003
     #: ... and one bound to the heart, which at residual volume with all of the breath on the diaphragm
     #: lifts the lung's face on it 40 mm past the free band beside it.

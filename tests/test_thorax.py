@@ -13,6 +13,7 @@ from anatomy.geometry.meshing import signed_volume
 from anatomy.geometry.spatial import TriangleIndex, winding_numbers
 from anatomy.rotations import rotation_vector
 from anatomy.soft import Combined
+from anatomy import thorax as thorax_module
 from anatomy.thorax import LUNG_IDS, Thorax, build_thorax
 from anatomy.triangulation_fit import apply_flips
 
@@ -243,6 +244,24 @@ def test_the_fold_guards_keep_the_soft_organs_unfolded_in_the_other_breathing_st
         thorax.lungs.fold_guard, thorax.diaphragm.fold_guard, thorax.heart_fold_guard = guards
     assert any(unguarded.values()), "without the guards nothing folded here: the test shows nothing"
     assert _soft_folds(thorax, fraction) == {i: [] for i in thorax.deformable_ids}, f"f={fraction} ({style})"
+    thorax.set_pattern("quiet")
+
+
+def test_a_held_pose_is_walked_to_from_a_far_pose_in_another_style(thorax, monkeypatch):
+    # Jumped to in one solve, this pose kept five right-lung triangles turned over.
+    def held_after_the_switch():
+        thorax.set_pattern("quiet", paralysis="right")
+        thorax.set_inspiration(0.226)
+        thorax.set_pattern("quiet", ribcage_share=0.0)
+        thorax.set_inspiration(-0.314)
+        return _soft_folds(thorax, -0.314)
+
+    monkeypatch.setattr(thorax_module, "HOLD_STEP", 10.0)
+    jumped = held_after_the_switch()
+    assert any(jumped.values()), "jumping there folds nothing any more: the test shows nothing"
+    monkeypatch.undo()
+    assert held_after_the_switch() == {i: [] for i in thorax.deformable_ids}
+    assert thorax.readouts()["target_volume_above_frc_ml"] == pytest.approx(-0.314 * thorax.pattern.volumes.ic_ml)
     thorax.set_pattern("quiet")
 
 
