@@ -3,17 +3,19 @@ deformed meshes (positions() and faces), never read back from the pattern."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from anatomy import kinematics
+from anatomy import thorax as thorax_module
 from anatomy.cage import fit_rigid
 from anatomy.geometry import build_geometry
 from anatomy.geometry.meshing import signed_volume
 from anatomy.geometry.spatial import TriangleIndex, winding_numbers
 from anatomy.rotations import rotation_vector
 from anatomy.soft import Combined
-from anatomy import thorax as thorax_module
 from anatomy.thorax import LUNG_IDS, Thorax, build_thorax
 from anatomy.triangulation_fit import apply_flips
 
@@ -247,21 +249,39 @@ def test_the_fold_guards_keep_the_soft_organs_unfolded_in_the_other_breathing_st
     thorax.set_pattern("quiet")
 
 
-def test_a_held_pose_is_walked_to_from_a_far_pose_in_another_style(thorax, monkeypatch):
-    # Jumped to in one solve, this pose kept five right-lung triangles turned over.
-    def held_after_the_switch():
-        thorax.set_pattern("quiet", paralysis="right")
-        thorax.set_inspiration(0.226)
-        thorax.set_pattern("quiet", ribcage_share=0.0)
-        thorax.set_inspiration(-0.314)
-        return _soft_folds(thorax, -0.314)
+def test_a_held_pose_is_walked_to_in_steps_a_breath_could_take(thorax, monkeypatch):
+    # Jumped to in one solve from f = 0.226 with the right side paralysed (fresh from FRC), residual volume
+    # with all of the breath on the diaphragm kept five right-lung triangles turned over.
+    solved = []
+    solve = Thorax._solve
 
-    monkeypatch.setattr(thorax_module, "HOLD_STEP", 10.0)
-    jumped = held_after_the_switch()
-    assert any(jumped.values()), "jumping there folds nothing any more: the test shows nothing"
+    def recording(self, volume, settle, dt=0.0):
+        solved.append((volume, settle))
+        return solve(self, volume, settle, dt)
+
+    thorax.set_pattern("quiet", paralysis="right")
+    thorax.set_inspiration(0.226)
+    thorax.set_pattern("quiet", ribcage_share=0.0)
+    monkeypatch.setattr(Thorax, "_solve", recording)
+    thorax.set_inspiration(-0.314)
+    ic = thorax.pattern.volumes.ic_ml
+    volumes = [0.226 * ic] + [v for v, _ in solved]
+    assert all(settle for _, settle in solved)
+    assert len(solved) == math.ceil((0.226 + 0.314) / thorax_module.HOLD_STEP - 1e-9) == 11
+    assert max(abs(np.diff(volumes))) <= thorax_module.HOLD_STEP * ic + 1e-9
+    assert volumes[-1] == -0.314 * ic
+    assert _soft_folds(thorax, -0.314) == {i: [] for i in thorax.deformable_ids}
+    # From TLC supine (a larger inspiratory capacity), the walk starts at this pattern's TLC.
     monkeypatch.undo()
-    assert held_after_the_switch() == {i: [] for i in thorax.deformable_ids}
-    assert thorax.readouts()["target_volume_above_frc_ml"] == pytest.approx(-0.314 * thorax.pattern.volumes.ic_ml)
+    thorax.set_pattern("quiet", posture="supine")
+    thorax.set_inspiration(1.0)
+    thorax.set_pattern("quiet")
+    solved.clear()
+    monkeypatch.setattr(Thorax, "_solve", recording)
+    thorax.set_inspiration(0.9)
+    ic = thorax.pattern.volumes.ic_ml
+    assert [round(v, 6) for v, _ in solved] == [round(0.95 * ic, 6), round(0.9 * ic, 6)]
+    monkeypatch.undo()
     thorax.set_pattern("quiet")
 
 
