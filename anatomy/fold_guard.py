@@ -10,7 +10,8 @@ test as :func:`anatomy.triangulation_fit.turned_over`, and where one is turned o
 it toward their neighbours' mean, a few times, until none is. Corners held to a surface move only a few
 millimetres (``cap_m``, per corner), so a lung stays on its chest wall; free corners move as far as the
 smoothing takes them. A pose that smoothing cannot mend is smoothed once more from the start, over a wider
-neighbourhood and with the caps doubled, which costs only the rare frames that need it. The diaphragm and the heart have guards of their own, found the same way.
+neighbourhood and with the caps doubled, which costs only the rare frames that need it. The diaphragm and
+the heart have guards of their own, found the same way.
 """
 
 from __future__ import annotations
