@@ -38,14 +38,21 @@ class Serve:
     def __init__(self, *args: str) -> None:
         self.lines: list[tuple[str, str]] = []
         self._changed = threading.Condition()
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "server.cli", "serve", *args],
-            cwd=REPO,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        )
+        # As from a terminal, where Ctrl+C reaches the server: a shell's background job (how CI may start
+        # the tests) ignores SIGINT, an exec'd child inherits that, and Python then never raises
+        # KeyboardInterrupt. A handled signal is reset to the default across exec, an ignored one is not.
+        previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+        try:
+            self.process = subprocess.Popen(
+                [sys.executable, "-m", "server.cli", "serve", *args],
+                cwd=REPO,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )
+        finally:
+            signal.signal(signal.SIGINT, previous)
         self._pumps = [
             threading.Thread(target=self._pump, args=(stream, name), daemon=True)
             for stream, name in ((self.process.stdout, "stdout"), (self.process.stderr, "stderr"))
