@@ -67,10 +67,11 @@ VOLUME_FEEDBACK_GAIN = 0.5
 #: Extra solves when the pose is set directly (set_inspiration), so a held pose is settled at once.
 SETTLE_ITERATIONS = 12
 #: set_inspiration walks the volume to the held one in steps of at most this share of the inspiratory
-#: capacity, settling each, as a breath would. The soft bodies' ChainMail states remember a little of the
-#: path to a pose, and the fold guards mend what breathing brings; jumped in one step from f = 0.23 with
-#: the right side paralysed to residual volume with all of the breath on the diaphragm, five right-lung
-#: triangles were left turned over, and none when walked there.
+#: capacity, one frame each, as a breath would, and settles the last. The soft bodies' ChainMail states
+#: remember a little of the path to a pose, and the fold guards mend what breathing brings; jumped in one
+#: step from f = 0.23 with the right side paralysed to residual volume with all of the breath on the
+#: diaphragm, five right-lung triangles were left turned over, and none when walked there. A walk from TLC
+#: to RV takes about 0.13 s (settling every step took 0.76 s).
 HOLD_STEP = 0.05
 #: Binding reach: lung vertices farther than this from the chest wall or diaphragm are a geometry bug.
 BINDING_REACH_M = 0.02
@@ -321,8 +322,11 @@ class Thorax:
             start = float(np.clip(self._target_above_frc_ml, -volumes.erv_ml, volumes.ic_ml))
             target = float(fraction) * volumes.ic_ml
             steps = max(1, math.ceil(abs(target - start) / (HOLD_STEP * volumes.ic_ml) - 1e-9))
-            for volume in np.linspace(start, target, steps + 1)[1:]:
-                self._solve(float(volume), settle=True)
+            walk = np.linspace(start, target, steps + 1)[1:]
+            # A frame per step on the way, as breathing takes them; the held volume itself is settled.
+            for volume in walk[:-1]:
+                self._solve(float(volume), settle=False)
+            self._solve(float(walk[-1]), settle=True)
 
     def advance(self, dt: float) -> None:
         """Step the breathing by ``dt`` seconds (held poses stay put)."""

@@ -266,7 +266,8 @@ def test_a_held_pose_is_walked_to_in_steps_a_breath_could_take(thorax, monkeypat
     thorax.set_inspiration(-0.314)
     ic = thorax.pattern.volumes.ic_ml
     volumes = [0.226 * ic] + [v for v, _ in solved]
-    assert all(settle for _, settle in solved)
+    # A frame per step on the way; only the held volume is settled.
+    assert [settle for _, settle in solved] == [False] * (len(solved) - 1) + [True]
     assert len(solved) == math.ceil((0.226 + 0.314) / thorax_module.HOLD_STEP - 1e-9) == 11
     assert max(abs(np.diff(volumes))) <= thorax_module.HOLD_STEP * ic + 1e-9
     assert volumes[-1] == -0.314 * ic
