@@ -86,6 +86,8 @@ class FoldGuard:
     """(N,) how far mending may move each corner (infinite for a free one)."""
     neighbour_start: np.ndarray
     neighbours: np.ndarray
+    neighbour_owner: np.ndarray
+    """The corner each entry of ``neighbours`` belongs to (the CSR rows spelled out)."""
     rest_edges: np.ndarray
     rest_normals: np.ndarray
     rotations: np.ndarray
@@ -128,7 +130,7 @@ class FoldGuard:
         rotations[:, 0] = 1.0
         by_corner = np.argsort(faces.ravel(), kind="stable")
         incident_start = np.searchsorted(faces.ravel()[by_corner], np.arange(len(rest) + 1)).astype(np.int64)
-        return FoldGuard(faces, watch, movable, cap_m, neighbour_start, neighbours, rest_edges,
+        return FoldGuard(faces, watch, movable, cap_m, neighbour_start, neighbours, owners, rest_edges,
                          np.ascontiguousarray(normals), rotations, incident_start, by_corner // 3,
                          *_corners_of(faces, watch))
 
@@ -178,12 +180,11 @@ class FoldGuard:
         best, fewest = start, len(bad)
         capped = np.isfinite(cap_m)
         counts = np.diff(self.neighbour_start).astype(np.float64)
-        owners = np.repeat(np.arange(len(positions)), np.diff(self.neighbour_start))
         for _ in range(rounds):
             corners = np.zeros(len(positions), dtype=bool)
             corners[self.faces[bad].ravel()] = True
             for _ in range(rings):
-                corners[self.neighbours[corners[owners]]] = True
+                corners[self.neighbours[corners[self.neighbour_owner]]] = True
             moving = np.flatnonzero(corners & self.movable)
             if not len(moving):
                 break
