@@ -150,33 +150,37 @@ class FoldGuard:
                                ROTATION_ITERATIONS, ROTATION_TOLERANCE, found)
         return found[:count]
 
-    def mend(self, positions: np.ndarray) -> None:
-        """Smooth ``positions`` (N, 3) in place until no watched face is turned over, or the rounds run out;
-        then the round with the fewest turned-over faces is kept (so mending never makes a pose worse).
-        A pose the first smoothing cannot mend is smoothed again from the start, wider (``ESCALATED_*``)."""
+    def mend(self, positions: np.ndarray, also: np.ndarray | None = None) -> None:
+        """Smooth ``positions`` (N, 3) in place until no watched face (nor any of ``also``, sorted face ids
+        watched this once) is turned over, or the rounds run out; then the round with the fewest turned-over
+        faces is kept (so mending never makes a pose worse). A pose the first smoothing cannot mend is
+        smoothed again from the start, wider (``ESCALATED_*``)."""
         positions = self._checked(positions)
-        bad = self.turned(positions, None, MEND_COS)
+        watch = self.watch if also is None else np.union1d(self.watch, np.asarray(also, dtype=np.int64))
+        if watch.size and (watch[0] < 0 or watch[-1] >= len(self.faces)):
+            raise ValueError(f"also: face ids must lie in 0..{len(self.faces) - 1}")
+        bad = self.turned(positions, None if also is None else watch, MEND_COS)
         self.last_mended = len(bad)
         self.last_unmended = len(bad)
         if not len(bad):
             return
         start = positions.copy()
-        best, left = self._smoothed(positions, start, bad, MEND_ROUNDS, MEND_RINGS, self.cap_m)
+        best, left = self._smoothed(positions, start, bad, MEND_ROUNDS, MEND_RINGS, self.cap_m, watch)
         if left:
             positions[:] = start
             wider, wider_left = self._smoothed(positions, start, bad, ESCALATED_ROUNDS, ESCALATED_RINGS,
-                                               ESCALATED_CAP_FACTOR * self.cap_m)
+                                               ESCALATED_CAP_FACTOR * self.cap_m, watch)
             if wider_left < left:
                 best, left = wider, wider_left
         self.last_unmended = left
         positions[:] = best
 
     def _smoothed(self, positions: np.ndarray, start: np.ndarray, bad: np.ndarray, rounds: int, rings: int,
-                  cap_m: np.ndarray) -> tuple[np.ndarray, int]:
+                  cap_m: np.ndarray, watch: np.ndarray) -> tuple[np.ndarray, int]:
         """Up to ``rounds`` rounds smoothing ``positions`` (changed) from ``start``, where the ``bad`` faces
         are turned over, moving their corners and ``rings`` rings around them, each at most ``cap_m`` from
-        ``start``. Returns the round with the fewest turned-over faces (``start`` if none has fewer than
-        ``bad``) and that count."""
+        ``start``, and testing ``watch`` and the faces beside the moved corners after each. Returns the round
+        with the fewest turned-over faces (``start`` if none has fewer than ``bad``) and that count."""
         best, fewest = start, len(bad)
         capped = np.isfinite(cap_m)
         counts = np.diff(self.neighbour_start).astype(np.float64)
@@ -198,7 +202,7 @@ class FoldGuard:
             positions[held] = start[held] + offset * (cap_m[held] / distance)[:, None]
             # Faces beyond the watch list may turn as their corners move, so they are tested too.
             near = np.unique(self.incident[_rows_of(self.incident_start, moving)])
-            bad = self.turned(positions, np.union1d(self.watch, near), MEND_COS)
+            bad = self.turned(positions, np.union1d(watch, near), MEND_COS)
             if len(bad) < fewest:
                 best, fewest = positions.copy(), len(bad)
             if not len(bad):

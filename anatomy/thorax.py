@@ -12,7 +12,8 @@ One frame (``advance``):
    cage's volume; the costal margin rides on the ribs and cartilages, the crura stay on T12; one
    ChainMail deform moves the muscle between. The heart takes the motion of the diaphragm beneath it,
    fully at its underside and less with height (``anatomy.heart_motion``).
-5. The lungs follow the inner chest wall, the diaphragm and the heart over their whole contact area.
+5. The lungs follow the inner chest wall, the diaphragm and the heart over their whole contact area; the
+   heart takes their imprint where they reach into it (``anatomy.heart_dent``).
 6. The lung meshes' volume is measured; the difference from the pattern corrects the next frame's
    tendon descent (the diaphragm contracts until the lungs hold what the pattern asks, as in life).
 
@@ -40,6 +41,7 @@ from .binding import CarrierSpace
 from .cage import IDENTITY, RibCage, RigidPose
 from .containment import OrganGuard
 from .fold_guard import FoldGuard, watched_faces
+from .heart_dent import HeartDent
 from .heart_motion import HeartCarrier
 from .ids import rib_id
 from .measure import enclosed_volume
@@ -75,6 +77,14 @@ SETTLE_ITERATIONS = 12
 HOLD_STEP = 0.05
 #: Binding reach: lung vertices farther than this from the chest wall or diaphragm are a geometry bug.
 BINDING_REACH_M = 0.02
+#: Lung vertices within this of the heart at rest are kept out of it (``anatomy.heart_dent``): at residual
+#: volume the heart's front rises about 30 mm past the lungs' anterior borders.
+HEART_DENT_REACH_M = 0.04
+#: The imprint fades out toward the heart's underside, which rides the diaphragm and never moves: a vertex
+#: takes all of it where it takes less than 1 - IMPRINT_TAPER_SHARE of the diaphragm's motion, none where it
+#: takes all. Sunk 6 mm beside the held underside, a triangle there turned over with all of the breath on
+#: the diaphragm at f = -0.25.
+IMPRINT_TAPER_SHARE = 0.2
 EXAGGERATION_RANGE = (1.0, 10.0)
 #: Largest dome descent (or rise) the model commands, m: deep breaths reach 6-10 cm in life (Wade 1954);
 #: past it the lungs fall short of the pattern's volume, and the readouts show it.
@@ -147,6 +157,7 @@ class Thorax:
         fit_key = self._lung_fit_key(chosen) if fit_triangulation else None
         cached = triangulation_fit.cached_fit(fit_key) if fit_key else None
         self.heart_fold_guard: FoldGuard | None = None
+        self.imprint_fold_guard: FoldGuard | None = None
         if cached:
             self._set_lung_faces(triangulation_fit.apply_flips(Combined.of(self.organs, LUNG_IDS).faces, cached[0]))
         self.lung_flips: tuple[triangulation_fit.EdgeFlip, ...] = tuple(cached[0] if cached else ())
@@ -199,6 +210,13 @@ class Thorax:
         self._wall_bones = RigidRows.of(bone_points)
         self._wall_bone_rows = np.concatenate(bone_rows) if bone_rows else np.zeros(0, dtype=np.int64)
         self._wall_positions = np.full((int(self._wall.offsets[-1]), 3), np.nan)
+        # Every lung vertex near the heart that is not bound to it or anchored may press into it.
+        heart = self.organs["heart"]
+        loose = np.setdiff1d(np.arange(len(self.lungs.mesh.vertices)),
+                             np.concatenate([self.lungs.on_heart, self.lungs.fixed]))
+        give = np.clip((1.0 - self.heart.share) / IMPRINT_TAPER_SHARE, 0.0, 1.0)
+        self.heart_dent = HeartDent.build(self.lungs.mesh.vertices, loose, heart.vertices, heart.faces, give,
+                                          HEART_DENT_REACH_M)
         # Each soft body's step is guarded: a failure in one holds that organ and the rest breathes on.
         self._guards["lungs"] = OrganGuard("lungs", self.lungs, log)
         self._lung_faces = {side: np.ascontiguousarray(self.organs[f"lung_{side}"].faces, dtype=np.int64)
@@ -242,8 +260,8 @@ class Thorax:
         return best[1], best[2]
 
     def _probe_poses(self, report: Progress, round_: int) -> dict[str, np.ndarray]:
-        """(K, N, 3) the lungs' (combined), the diaphragm's and the heart's vertices, held at fractions from
-        RV to TLC in each of ``FIT_STYLES``."""
+        """(K, N, 3) the lungs' (combined), the diaphragm's and the heart's vertices (as carried, before the
+        lungs' imprint), held at fractions from RV to TLC in each of ``FIT_STYLES``."""
         poses: dict[str, list] = {"lungs": [], "diaphragm": [], "heart": []}
         for k, style in enumerate(FIT_STYLES):
             report(f"fitting the lungs' triangulation (round {round_ + 1}, style {k + 1} of {len(FIT_STYLES)})",
@@ -257,15 +275,15 @@ class Thorax:
                 self._solve(float(fraction) * volumes.ic_ml, settle=True)
                 poses["lungs"].append(self.lungs.body.positions.copy())
                 poses["diaphragm"].append(self._deformable["diaphragm"].copy())
-                poses["heart"].append(self._deformable["heart"].copy())
+                poses["heart"].append(self._carried_heart.copy())
         self.pattern = patterns.make_pattern("quiet")
         self._reset_bodies()
         self._feedback_ml = 0.0
         return {name: np.stack(each) for name, each in poses.items()}
 
     def _watch_folds(self, watches: Mapping[str, np.ndarray]) -> None:
-        """Guard the lungs, the diaphragm and the heart against folds at the ``watches`` faces
-        (``anatomy.fold_guard``; a body missing from ``watches`` is not guarded)."""
+        """Guard the lungs, the diaphragm and the heart (as carried, and with the lungs' imprint) against folds
+        at the ``watches`` faces (``anatomy.fold_guard``; a body missing from ``watches`` is not guarded)."""
         if "lungs" in watches:
             self.lungs.watch_folds(watches["lungs"])
         if "diaphragm" in watches:
@@ -273,8 +291,13 @@ class Thorax:
         if "heart" in watches:
             heart = self.organs["heart"]
             # Its underside rides the diaphragm and stays there, so the diaphragm never enters it.
-            self.heart_fold_guard = FoldGuard.build(heart.vertices, heart.faces, watches["heart"],
-                                                self.heart.share < 1.0, np.full(len(heart.vertices), np.inf))
+            movable, free = self.heart.share < 1.0, np.full(len(heart.vertices), np.inf)
+            self.heart_fold_guard = FoldGuard.build(heart.vertices, heart.faces, watches["heart"], movable, free)
+            # The lungs' imprint is mended where it moved the heart (each frame's ``HeartDent.last_faces``),
+            # the probes' poses being no guide to it: they depend on the path to a pose, and a face they
+            # never saw below 0.65 turned over at residual volume. The carried heart's fragile faces stay
+            # watched: a sliver among them (one edge 0.85 mm) turned over, sunk unevenly by under 1 mm.
+            self.imprint_fold_guard = FoldGuard.build(heart.vertices, heart.faces, watches["heart"], movable, free)
 
     def _set_lung_faces(self, faces: np.ndarray) -> None:
         """Give the lungs ``faces``: the combined mesh's (``soft.Combined`` of ``LUNG_IDS``), same vertices."""
@@ -433,6 +456,12 @@ class Thorax:
         floor = np.vstack([deformable["diaphragm"], deformable["heart"]])
         guards["lungs"].step(wall, floor, [p for p in presses if p.organ_id != "diaphragm"])
         deformable.update(guards["lungs"].positions())
+        self._carried_heart = deformable["heart"]
+        heart = self.heart_dent.imprint(np.vstack([deformable[organ_id] for organ_id in LUNG_IDS]),
+                                        self._carried_heart)
+        if heart is not self._carried_heart and self.imprint_fold_guard is not None:
+            self.imprint_fold_guard.mend(heart, also=self.heart_dent.last_faces)
+        deformable["heart"] = heart
         self._poses = poses
         self._deformable = deformable
         self._tendon = tendon

@@ -105,6 +105,22 @@ def test_a_fold_outside_the_watched_faces_is_not_touched():
     assert (kept == pose).all()
 
 
+def test_faces_watched_for_one_mend_are_mended_then_and_only_then():
+    rest, faces = _sphere()
+    pose = _dragged(rest, faces, 40)
+    around = np.flatnonzero((faces == 40).any(axis=1))
+    guard = _guard(rest, faces, watch=np.zeros(0, dtype=np.int64))
+    mended = pose.copy()
+    guard.mend(mended, also=around)
+    assert guard.last_mended > 0 and guard.last_unmended == 0
+    assert (facing(rest, mended, faces) > MEND_COS).all()
+    again = pose.copy()
+    guard.mend(again)
+    assert guard.last_mended == 0 and (again == pose).all()
+    with pytest.raises(ValueError, match=r"also: face ids must lie in 0\.\.1279"):
+        guard.mend(pose.copy(), also=np.array([len(faces)]))
+
+
 def test_the_watch_list_is_the_faces_near_turning_and_rings_around_them():
     rest, faces = _sphere()
     pose = _dragged(rest, faces, 40)

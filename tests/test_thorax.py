@@ -237,13 +237,16 @@ def _soft_folds(thorax: Thorax, fraction: float) -> dict:
 @pytest.mark.parametrize(("style", "fraction"), [(s, f) for s, (_, fs) in _MENDED.items() for f in fs])
 def test_the_fold_guards_keep_the_soft_organs_unfolded_in_the_other_breathing_styles(thorax, style, fraction):
     thorax.set_pattern("quiet", **_MENDED[style][0])
-    guards = (thorax.lungs.fold_guard, thorax.diaphragm.fold_guard, thorax.heart_fold_guard)
+    guards = (thorax.lungs.fold_guard, thorax.diaphragm.fold_guard, thorax.heart_fold_guard,
+              thorax.imprint_fold_guard)
     assert all(g is not None and len(g.watch) > 0 for g in guards)
     thorax.lungs.fold_guard = thorax.diaphragm.fold_guard = thorax.heart_fold_guard = None
+    thorax.imprint_fold_guard = None
     try:
         unguarded = _soft_folds(thorax, fraction)
     finally:
-        thorax.lungs.fold_guard, thorax.diaphragm.fold_guard, thorax.heart_fold_guard = guards
+        (thorax.lungs.fold_guard, thorax.diaphragm.fold_guard, thorax.heart_fold_guard,
+         thorax.imprint_fold_guard) = guards
     assert any(unguarded.values()), "without the guards nothing folded here: the test shows nothing"
     assert _soft_folds(thorax, fraction) == {i: [] for i in thorax.deformable_ids}, f"f={fraction} ({style})"
     thorax.set_pattern("quiet")
@@ -349,12 +352,14 @@ def test_the_heart_rides_the_diaphragm_and_neither_it_nor_the_lungs_enter_it(tho
     underside = now[heart.vertex_sets["on_tendon"]]
     gap = TriangleIndex(diaphragm, thorax.organs["diaphragm"].faces, cell=0.01).closest(underside, 0.05)[0]
     assert np.nanmax(gap) <= 0.003, f"the heart's underside is {1000 * np.nanmax(gap):.1f} mm off, f={fraction}"
-    if fraction >= 0.0:
-        # Above FRC the lungs' faces on the heart are bound to it. (Below FRC the lungs' anterior borders,
-        # bound to the sinking chest wall, still run up to 18 mm into the rising heart.)
-        for organ_id in ("lung_L", "lung_R"):
-            depth = _deepest_inside_mm(now, heart.faces, thorax.positions(organ_id))
-            assert depth <= 4.0, f"{organ_id} is {depth:.1f} mm inside the heart at f={fraction}"
+    # The lungs' faces on the heart are bound to it; below FRC, where the heart's front rises past the lungs'
+    # anterior borders on the sinking chest wall (16 mm into it at residual volume), it takes their imprint.
+    # Its lower rim, riding the diaphragm, does not give, and at residual volume the lungs beside it stay up
+    # to 6 mm inside.
+    allowed = 4.0 if fraction >= 0.0 else 6.5
+    for organ_id in ("lung_L", "lung_R"):
+        depth = _deepest_inside_mm(now, heart.faces, thorax.positions(organ_id))
+        assert depth <= allowed, f"{organ_id} is {depth:.1f} mm inside the heart at f={fraction}"
     thorax.set_pattern("quiet")
 
 
