@@ -24,7 +24,7 @@ import numpy as np
 from .geometry.meshing import face_normals, vertex_neighbours
 from .triangulation_fit import facing
 
-__all__ = ["FoldGuard", "watched_faces"]
+__all__ = ["FoldGuard", "incident_faces", "watched_faces"]
 
 #: Faces whose normal came within this cosine of turning over in a probed pose are watched.
 WATCH_COS = 0.5
@@ -128,10 +128,8 @@ class FoldGuard:
         normals = face_normals(rest, faces)
         rotations = np.zeros((len(faces), 4))
         rotations[:, 0] = 1.0
-        by_corner = np.argsort(faces.ravel(), kind="stable")
-        incident_start = np.searchsorted(faces.ravel()[by_corner], np.arange(len(rest) + 1)).astype(np.int64)
         return FoldGuard(faces, watch, movable, cap_m, neighbour_start, neighbours, owners, rest_edges,
-                         np.ascontiguousarray(normals), rotations, incident_start, by_corner // 3,
+                         np.ascontiguousarray(normals), rotations, *incident_faces(len(rest), faces),
                          *_corners_of(faces, watch))
 
     def turned(self, positions: np.ndarray, which: np.ndarray | None = None,
@@ -215,6 +213,14 @@ class FoldGuard:
             raise ValueError(f"positions: expected a C-contiguous float64 array of shape ({len(self.movable)}, 3), "
                              f"got {getattr(positions, 'shape', type(positions).__name__)}")
         return positions
+
+
+def incident_faces(n_vertices: int, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """CSR lists (starts (N+1,), face ids) of the faces on each vertex, in face order, as int64."""
+    faces = np.asarray(faces, dtype=np.int64)
+    by_corner = np.argsort(faces.ravel(), kind="stable")
+    start = np.searchsorted(faces.ravel()[by_corner], np.arange(n_vertices + 1)).astype(np.int64)
+    return start, (by_corner // 3).astype(np.int64)
 
 
 def _corners_of(faces: np.ndarray, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

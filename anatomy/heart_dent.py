@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from .fold_guard import incident_faces
 from .geometry.meshing import vertex_neighbours
 from .geometry.spatial import TriangleIndex, _closest_on_triangle
 
@@ -112,12 +113,10 @@ class HeartDent:
             raise ValueError(f"reach_m: expected a distance > 0, got {reach_m!r}")
         _, _, nearest = TriangleIndex(heart_rest, heart_faces, cell=reach_m).closest(lung_rest[rows], reach_m)
         near = nearest >= 0
-        by_corner = np.argsort(heart_faces.ravel(), kind="stable")
-        incident_start = np.searchsorted(heart_faces.ravel()[by_corner],
-                                         np.arange(len(heart_rest) + 1)).astype(np.int64)
+        incident_start, incident = incident_faces(len(heart_rest), heart_faces)
         neighbour_start, neighbours = vertex_neighbours(len(heart_rest), heart_faces)
         rows = rows[near]
-        return HeartDent(rows, heart_faces, incident_start, (by_corner // 3).astype(np.int64),
+        return HeartDent(rows, heart_faces, incident_start, incident,
                          neighbour_start.astype(np.int64), neighbours.astype(np.int64), give.copy(), give > 0.0,
                          np.ascontiguousarray(nearest[near], dtype=np.int64),
                          np.zeros(len(rows)), np.ascontiguousarray(lung_rest[rows]), heart_rest.copy(),
@@ -181,9 +180,7 @@ def _find(points, rows, last_points, heart, heart_rows, last_heart, faces, incid
         best_d2 = (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2
         # A row whose foot on its triangle is inside it (no nearer than its plane) sits at a local nearest
         # already: most rows each frame, since the surfaces move a fraction of a triangle.
-        e1x, e1y, e1z = heart[b, 0] - heart[a, 0], heart[b, 1] - heart[a, 1], heart[b, 2] - heart[a, 2]
-        e2x, e2y, e2z = heart[c, 0] - heart[a, 0], heart[c, 1] - heart[a, 1], heart[c, 2] - heart[a, 2]
-        nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+        nx, ny, nz = _normal(heart, faces, best)
         plane = (px - heart[a, 0]) * nx + (py - heart[a, 1]) * ny + (pz - heart[a, 2]) * nz
         length2 = nx * nx + ny * ny + nz * nz
         settled = length2 > 0.0 and best_d2 - plane * plane / length2 <= 1e-12 * max(best_d2, 1e-12)
@@ -207,10 +204,7 @@ def _find(points, rows, last_points, heart, heart_rows, last_heart, faces, incid
             if not improved:
                 break
         nearest[slot] = best
-        a, b, c = faces[best, 0], faces[best, 1], faces[best, 2]
-        e1x, e1y, e1z = heart[b, 0] - heart[a, 0], heart[b, 1] - heart[a, 1], heart[b, 2] - heart[a, 2]
-        e2x, e2y, e2z = heart[c, 0] - heart[a, 0], heart[c, 1] - heart[a, 1], heart[c, 2] - heart[a, 2]
-        nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+        nx, ny, nz = _normal(heart, faces, best)
         length = np.sqrt(nx * nx + ny * ny + nz * nz)
         if length == 0.0:
             slack[slot] = 0.0

@@ -296,7 +296,8 @@ class Thorax:
             # The lungs' imprint is mended where it moved the heart (each frame's ``HeartDent.last_faces``),
             # the probes' poses being no guide to it: they depend on the path to a pose, and a face they
             # never saw below 0.65 turned over at residual volume. The carried heart's fragile faces stay
-            # watched: a sliver among them (one edge 0.85 mm) turned over, sunk unevenly by under 1 mm.
+            # watched: a sliver among them (one edge 0.85 mm) turned over, sunk unevenly by under 1 mm. A guard
+            # of its own, as each guard's rotation tracker starts from its last pose: carried, or imprinted.
             self.imprint_fold_guard = FoldGuard.build(heart.vertices, heart.faces, watches["heart"], movable, free)
 
     def _set_lung_faces(self, faces: np.ndarray) -> None:
