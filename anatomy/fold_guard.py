@@ -43,16 +43,24 @@ MEND_RINGS = 1
 #: Where that leaves a face turned over, the pose is smoothed again from the start with more rounds, more
 #: rings and caps this many times larger. With all of a breath on the diaphragm, at f = -0.274, the dome
 #: lifts the right lung's base 13 mm past the free row 11 mm above it, beside the heart; a 3 mm cap on its
-#: dome-bound corner could not turn its face back, 6 mm with two rings and 40 rounds did, and left the
-#: base at most 2.5 mm off the dome (1 mm at rest). A wider first smoothing would cost every mended frame.
+#: dome-bound corner could not turn its face back, 6 mm with two rings and 40 rounds did. Since the heart
+#: was kept off the sternum and the carina the lungs shaped beside it need three rings there; the mend
+#: moves no bound corner more than the doubled cap off its surface. A wider first smoothing would cost
+#: every mended frame.
 ESCALATED_ROUNDS = 40
-ESCALATED_RINGS = 2
+ESCALATED_RINGS = 3
 ESCALATED_CAP_FACTOR = 2.0
 #: Most iterations of the rotation tracker per face and frame; it starts from the last frame's rotation and
 #: stops once a step turns it by less than ``ROTATION_TOLERANCE`` radians, which moves a face's cosine by
 #: far less than ``MEND_COS`` (tracking to a nanoradian took 2 ms a frame while breathing).
 ROTATION_ITERATIONS = 100
 ROTATION_TOLERANCE = 1e-3
+#: The tolerance while a held pose is settled (``FoldGuard.rotation_tolerance``), once per pose: after a
+#: jump the tracker's steps shrink below ``ROTATION_TOLERANCE`` before it has caught up. Settled at
+#: f = -0.114 with the left side paralysed, 0.08 of the inspiratory capacity from the heart guard's last
+#: pose, a heart triangle that had turned over was passed as sound at 1e-3 and mended at 1e-4; every
+#: breathing frame at 1e-4 cost 0.1-0.25 ms more.
+SETTLING_ROTATION_TOLERANCE = 1e-4
 
 
 def watched_faces(rest: np.ndarray, faces: np.ndarray, poses: np.ndarray, min_cos: float = WATCH_COS,
@@ -100,6 +108,8 @@ class FoldGuard:
     """Faces found turned over in the last :meth:`mend` (before mending)."""
     last_unmended: int = 0
     """Faces still turned over in the pose the last :meth:`mend` kept (0 unless its rounds ran out)."""
+    rotation_tolerance: float = ROTATION_TOLERANCE
+    """The tracker's stopping step, radians (``SETTLING_ROTATION_TOLERANCE`` while a pose is settled)."""
 
     @staticmethod
     def build(rest: np.ndarray, faces: np.ndarray, watch: np.ndarray, movable: np.ndarray,
@@ -145,7 +155,7 @@ class FoldGuard:
         found = np.empty(len(which), dtype=np.int64)
         count = _turned_kernel(positions, self.rest_edges, self.neighbour_start, self.neighbours, self.faces,
                                which, corners, local, self.rest_normals, self.rotations, float(min_cos),
-                               ROTATION_ITERATIONS, ROTATION_TOLERANCE, found)
+                               ROTATION_ITERATIONS, self.rotation_tolerance, found)
         return found[:count]
 
     def mend(self, positions: np.ndarray, also: np.ndarray | None = None) -> None:

@@ -47,10 +47,12 @@ SPREAD_PASSES = 4
 #: turns its normals by up to 14 degrees over one 2.5 mm edge in places; pushed 10 mm along those, the
 #: corners of a triangle at the top of the left ventricle crossed and it turned over at residual volume.
 NORMAL_PASSES = 3
-#: An imprint turning a triangle past this cosine from the carried heart lists it for the fold guard
-#: (``last_faces``). One it turns less stays within 45 degrees of its place on the carried heart, whose own
-#: guard keeps it from turning over. Testing every triangle an imprint moves cost 0.7-2 ms a frame.
-TURNED_COS = 0.7
+#: An imprint turning a triangle past this cosine (32 degrees) from the carried heart lists it for the fold
+#: guard (``last_faces``). A fold is a turn against the surface around a triangle, and the imprint turns
+#: that surface too: at residual volume, with all of the breath on the diaphragm, it turned one triangle
+#: 37 degrees (unlisted past 45) and the surface beside it the other way, 98 degrees apart in all, and the
+#: triangle folded. Testing every triangle an imprint moves cost 0.7-2 ms a frame.
+TURNED_COS = 0.85
 #: Most steps of the nearest-triangle walk per lung vertex and frame (each crosses a triangle, about 3 mm);
 #: a pose held after a jump may need many.
 WALK_STEPS = 200

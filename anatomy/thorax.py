@@ -40,7 +40,7 @@ from . import kinematics, patterns, physiology, triangulation_fit
 from .binding import CarrierSpace
 from .cage import IDENTITY, RibCage, RigidPose
 from .containment import OrganGuard
-from .fold_guard import FoldGuard, watched_faces
+from .fold_guard import ROTATION_TOLERANCE, SETTLING_ROTATION_TOLERANCE, FoldGuard, watched_faces
 from .heart_dent import HeartDent
 from .heart_motion import HeartCarrier
 from .ids import rib_id
@@ -75,6 +75,13 @@ SETTLE_ITERATIONS = 12
 #: diaphragm, five right-lung triangles were left turned over, and none when walked there. A walk from TLC
 #: to RV takes about 0.13 s (settling every step took 0.76 s).
 HOLD_STEP = 0.05
+#: A held pose is left as it is by ``advance`` once the volume feedback would move the domes by less than
+#: ``HELD_STEADY_M`` (or they sit at their limit), nothing is pressed, no organ is held after a fault and
+#: every soft body lies within ``HELD_STEADY_M`` of its breathing pose (no dent still relaxing): the frame
+#: would recompute it unchanged, 60 times a second (14 ms each at f = -0.274 with all of a breath on the
+#: diaphragm, where the fold guards smooth wide). The feedback settles that far within about half a
+#: second. Relaxation stops when a sweep moves nothing measurable, so a relaxed dent may keep a trace.
+HELD_STEADY_M = 1e-7
 #: Binding reach: lung vertices farther than this from the chest wall or diaphragm are a geometry bug.
 BINDING_REACH_M = 0.02
 #: Lung vertices within this of the heart at rest are kept out of it (``anatomy.heart_dent``): at residual
@@ -165,6 +172,8 @@ class Thorax:
         self._exaggeration = 1.0
         self.time = 0.0
         self._held_fraction: float | None = None
+        self._held_steady = False
+        self._descents_m = (0.0, 0.0)
         self._presses: dict[str, Press] = {}
         self._feedback_ml = 0.0
         self.pattern = patterns.make_pattern("quiet")
@@ -324,8 +333,15 @@ class Thorax:
         """Breathe with pattern ``name`` (``anatomy.patterns.PATTERN_IDS``); resumes after set_inspiration."""
         pattern = patterns.make_pattern(name, **params)
         with self._lock:
+            if _style(pattern) != _style(self.pattern):
+                # The feedback is the model's volume error in the old style, wound to its limit where a
+                # paralysed side cannot make its share. Carried from the right side paralysed at f = -0.174
+                # to all of a breath on the diaphragm, it held both domes 100 mm up at residual volume and
+                # four right-lung triangles folded.
+                self._feedback_ml = 0.0
             self.pattern = pattern
             self._held_fraction = None
+            self._held_steady = False
 
     @property
     def holding(self) -> bool:
@@ -342,6 +358,7 @@ class Thorax:
             raise ValueError(f"set_inspiration: fraction {fraction!r} is out of range; allowed {low:.3f} (RV) to 1 (TLC)")
         with self._lock:
             self._held_fraction = float(fraction)
+            self._held_steady = False
             # From the last volume, within this pattern's range (the last pattern's may have been wider).
             start = float(np.clip(self._target_above_frc_ml, -volumes.erv_ml, volumes.ic_ml))
             target = float(fraction) * volumes.ic_ml
@@ -360,9 +377,29 @@ class Thorax:
             if self._held_fraction is None:
                 self.time += dt
                 target = self.pattern.volume_above_frc_ml(self.time)
+            elif self._held_steady:
+                self._flow_ml_s = 0.0
+                return
             else:
                 target = self._held_fraction * self.pattern.volumes.ic_ml
             self._solve(target, settle=False, dt=dt)
+            self._held_steady = self._held_fraction is not None and self._settled_at(target)
+
+    def _settled_at(self, volume_above_frc_ml: float) -> bool:
+        """Whether the next frame at this volume would change nothing worth showing (``HELD_STEADY_M``)."""
+        descents = self._dome_descents_m(volume_above_frc_ml, self._rib_fraction_now)
+        return (not self._presses and not self.faults
+                and max(abs(a - b) for a, b in zip(descents, self._descents_m)) <= HELD_STEADY_M
+                and all(guard.coupler.body.largest_displacement <= HELD_STEADY_M for guard in self._guards.values()))
+
+    def _dome_descents_m(self, volume_above_frc_ml: float, rib_fraction: float) -> tuple[float, float]:
+        """The left and right domes' descents for this volume: the diaphragm's part of it, with the volume
+        feedback, over each side's calibrated area, within ``MAX_DOME_DESCENT_M``."""
+        needed = volume_above_frc_ml - self._rib_volume_ml(rib_fraction) + self._feedback_ml
+        left, right = patterns.split_diaphragm_volume(self.pattern, needed)
+        cap = MAX_DOME_DESCENT_M
+        return (float(np.clip(left / self._tendon_area_ml_per_m["left"], -cap, cap)),
+                float(np.clip(right / self._tendon_area_ml_per_m["right"], -cap, cap)))
 
     # ---------------------------------------------------------------------------------------------
     # Touch: a stylus denting the soft organs
@@ -394,11 +431,13 @@ class Thorax:
             # Back from the displayed space to the model's: remove the exaggerated part of the motion there.
             point = point - (e - 1.0) * (base[nearest] - rest[nearest])
             self._presses[str(key)] = Press(str(key), organ_id, point, displacement, float(radius_m))
+            self._held_steady = False
 
     def lift(self, key: str = "stylus") -> None:
         """End the press made with ``key`` (nothing if there is none); relaxation then removes the dent."""
         with self._lock:
             self._presses.pop(str(key), None)
+            self._held_steady = False
 
     @property
     def pressing(self) -> tuple[str, ...]:
@@ -470,12 +509,13 @@ class Thorax:
     def _solve(self, volume_above_frc_ml: float, settle: bool, dt: float = 0.0) -> None:
         fraction = self._rib_fraction(volume_above_frc_ml)
         previous = self._measured_above_frc_ml() if self._positions else 0.0
+        fold_guards = [g for g in (self.lungs.fold_guard, self.diaphragm.fold_guard, self.heart_fold_guard,
+                                   self.imprint_fold_guard) if g is not None]
+        for guard in fold_guards:
+            guard.rotation_tolerance = SETTLING_ROTATION_TOLERANCE if settle else ROTATION_TOLERANCE
         for _ in range(SETTLE_ITERATIONS if settle else 1):
-            needed = volume_above_frc_ml - self._rib_volume_ml(fraction) + self._feedback_ml
-            left, right = patterns.split_diaphragm_volume(self.pattern, needed)
-            cap = MAX_DOME_DESCENT_M
-            self._pose_frame(fraction, float(np.clip(left / self._tendon_area_ml_per_m["left"], -cap, cap)),
-                             float(np.clip(right / self._tendon_area_ml_per_m["right"], -cap, cap)))
+            self._descents_m = self._dome_descents_m(volume_above_frc_ml, fraction)
+            self._pose_frame(fraction, *self._descents_m)
             self._refresh_positions()
             error = volume_above_frc_ml - self._measured_above_frc_ml()
             # A stylus dent takes volume from a lung; the diaphragm must not descend to win it back (the
@@ -654,6 +694,11 @@ class Thorax:
 
 def _face_regions(organ: Organ) -> np.ndarray:
     return np.zeros(len(organ.faces), dtype=np.int64) if organ.face_regions is None else organ.face_regions.astype(np.int64)
+
+
+def _style(pattern: patterns.Pattern) -> tuple:
+    """What of a pattern decides how the rib cage and the domes share a volume."""
+    return pattern.ribcage_share, pattern.posture, pattern.paralysis, pattern.sex
 
 
 def _heart_on(heart: Organ, diaphragm: Organ) -> HeartCarrier:

@@ -261,6 +261,21 @@ def test_heart_rests_on_the_central_tendon(organs):
     assert heart.vertices[:, 0].mean() < 0.0        # two thirds to the left
 
 
+def test_heart_keeps_clear_of_the_sternum_cartilages_and_airway(organs):
+    # Shaped against unsigned distances on a 3 mm grid, the heart took the inside of the sternum for its own
+    # (3.7 mm into the body) and 7 mm of the carina.
+    heart = mm(organs["heart"].vertices)
+    solids = ["sternum_manubrium", "sternum_body", "xiphoid", "trachea"] + [
+        f"cartilage_{side}{n:02d}" for side in "LR" for n in range(1, 13)]
+    for organ_id in solids:
+        other = organs[organ_id]
+        points = mm(other.vertices)
+        assert (winding_numbers(heart, points, other.faces) < 0.5).all(), organ_id
+        assert (winding_numbers(points, heart, organs["heart"].faces) < 0.5).all(), organ_id
+        gap = index_mm(other).closest(heart, 20.0)[0]
+        assert np.nanmin(gap) > 0.9, (organ_id, np.nanmin(gap))
+
+
 def _fields(organ: Organ) -> dict:
     return {f: getattr(organ, f) for f in ("id", "name", "group", "ta98", "fma", "color", "tissue", "vertices",
                                            "faces", "closed")}

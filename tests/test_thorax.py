@@ -222,10 +222,10 @@ def test_soft_organs_stay_closed_and_uninverted(thorax, style, fraction):
 # With one hemidiaphragm paralysed, or all of a quiet breath on the diaphragm or on the rib cage, the fitted
 # triangulation still let a lung or heart triangle turn over at these fractions; the fold guards mend them
 # as they happen.
-_MENDED = {"paralysis left": ({"paralysis": "left"}, [-0.314, -0.2, -0.12, -0.074, -0.054]),
-           "paralysis right": ({"paralysis": "right"}, [0.206, 0.226]),
-           "all diaphragm": ({"ribcage_share": 0.0}, [-0.314, -0.294, -0.274, 0.33, 0.4, 0.44]),
-           "all rib cage": ({"ribcage_share": 1.0}, [-0.314, -0.294, -0.274])}
+_MENDED = {"paralysis left": ({"paralysis": "left"}, [-0.314, -0.194, -0.114, -0.074, -0.054]),
+           "paralysis right": ({"paralysis": "right"}, [-0.274, -0.194, -0.174]),
+           "all diaphragm": ({"ribcage_share": 0.0}, [-0.314, -0.294, -0.274, 0.326, 0.406, 0.446]),
+           "all rib cage": ({"ribcage_share": 1.0}, [-0.314, -0.294])}
 
 
 def _soft_folds(thorax: Thorax, fraction: float) -> dict:
@@ -286,6 +286,23 @@ def test_a_held_pose_is_walked_to_in_steps_a_breath_could_take(thorax, monkeypat
     ic = thorax.pattern.volumes.ic_ml
     assert [round(v, 6) for v, _ in solved] == [round(0.95 * ic, 6), round(0.9 * ic, 6)]
     monkeypatch.undo()
+    thorax.set_pattern("quiet")
+
+
+def test_a_held_pose_does_not_depend_on_the_breathing_style_before_it(thorax):
+    # The volume feedback of the right side paralysed, carried into all of a breath on the diaphragm, held
+    # both domes 100 mm up at residual volume, and right-lung triangles folded.
+    shapes = []
+    for style, fraction in (({"paralysis": "right"}, -0.174), ({}, 0.0)):
+        thorax.set_pattern("quiet", **style)
+        thorax.set_inspiration(fraction)
+        thorax.set_pattern("quiet", ribcage_share=0.0)
+        thorax.set_inspiration(-0.314)
+        shapes.append({i: thorax.positions(i) for i in ("lung_L", "lung_R", "diaphragm")})
+        assert _soft_folds(thorax, -0.314) == {i: [] for i in thorax.deformable_ids}, style
+    # (Where the heart's fold guards mend it, a few of its vertices differ by up to 7 mm between the two ways.)
+    for organ_id, after_paralysis in shapes[0].items():
+        np.testing.assert_allclose(after_paralysis, shapes[1][organ_id], rtol=0, atol=5e-4, err_msg=organ_id)
     thorax.set_pattern("quiet")
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from anatomy import build_thorax
-from anatomy.thorax import DENTABLE_IDS, MAX_DENT_M, Thorax
+from anatomy.thorax import DENTABLE_IDS, HELD_STEADY_M, MAX_DENT_M, Thorax
 
 FRAME_S = 1 / 60
 
@@ -115,6 +115,45 @@ def test_the_dent_is_gone_two_seconds_after_release_while_breathing(thorax):
         for _ in range(120):
             thorax.advance(FRAME_S)
         assert dent_mm(thorax, organ_id).max() < 0.5
+
+
+def test_a_settled_held_pose_is_left_alone_until_a_press_or_a_new_pattern(thorax, monkeypatch):
+    posed = []
+    pose_frame = Thorax._pose_frame
+
+    def counting(self, *args):
+        posed.append(args)
+        return pose_frame(self, *args)
+
+    monkeypatch.setattr(Thorax, "_pose_frame", counting)
+    held = {organ_id: thorax.positions(organ_id) for organ_id in thorax.deformable_ids}
+    readouts = thorax.readouts()
+    assert abs(readouts["lung_volume_above_frc_ml"] - readouts["target_volume_above_frc_ml"]) < 0.01
+    for _ in range(5):
+        thorax.advance(1 / 60)
+    assert posed == []
+    for organ_id, positions in held.items():
+        np.testing.assert_array_equal(thorax.positions(organ_id), positions)
+    assert thorax.readouts()["flow_ml_s"] == 0.0
+    # A press is made at the next frame; after the lift, frames go on until the dent has relaxed away.
+    vertex = outermost(thorax, "lung_R", (1.0, 0.0, 0.0))
+    thorax.press("lung_R", thorax.touch_surfaces(["lung_R"])["lung_R"][vertex], (-0.006, 0.0, 0.0))
+    thorax.advance(1 / 60)
+    assert len(posed) == 1 and dent_mm(thorax, "lung_R")[vertex] == pytest.approx(6.0, abs=1e-6)
+    thorax.lift()
+    for _ in range(300):
+        before = len(posed)
+        thorax.advance(1 / 60)
+        if len(posed) == before:
+            break
+    assert 1 < len(posed) < 300, "the dent relaxed and the pose rested again"
+    assert thorax.lungs.body.largest_displacement <= HELD_STEADY_M
+    np.testing.assert_allclose(thorax.positions("lung_R"), held["lung_R"], rtol=0, atol=1e-4)
+    # Breathing resumes at once.
+    posed.clear()
+    thorax.set_pattern("quiet")
+    thorax.advance(1 / 60)
+    assert len(posed) == 1
 
 
 def test_a_press_is_given_in_the_displayed_space(thorax):

@@ -207,15 +207,17 @@ def _heart_and_airway(b: _Build) -> None:
     apex = np.array([-78.0 * s, sternum_back_y - 26.0 * s, dia.tendon_centre[2] + 16.0 * s])
     radii = (56.0 * s, 45.0 * s)
     shift = _rest_on(diaphragm_top, base, apex, radii, 14.0 * s)
-    obstacles = [(b.wall.vertices, b.wall.faces)] + list(b.sternum.parts.values())
-    vertices, faces, on_tendon = build_heart(base + shift, apex + shift, radii, diaphragm_top, obstacles, s)
+    b.airway = airway_layout(b.plan, {"R": 40.0 * s, "L": 46.0 * s})
+    airway_vertices, airway_faces, carina = build_airway(b.plan, b.airway)
+    solids = (list(b.sternum.parts.values()) + [(c.vertices, c.faces) for c in b.cartilages.values()]
+              + [(airway_vertices, airway_faces)])
+    vertices, faces, on_tendon = build_heart(base + shift, apex + shift, radii, diaphragm_top,
+                                             [(b.wall.vertices, b.wall.faces)], solids, s)
     b.heart_base = base + shift
     b.records["heart"] = _record("heart", vertices, faces, vertex_sets={"on_tendon": on_tendon},
                                  attachments={"diaphragm": on_tendon},
                                  landmarks={"base": base + shift, "apex": apex + shift})
-    b.airway = airway_layout(b.plan, {"R": 40.0 * s, "L": 46.0 * s})
-    vertices, faces, carina = build_airway(b.plan, b.airway)
-    b.records["trachea"] = _record("trachea", vertices, faces, vertex_sets={"carina": carina},
+    b.records["trachea"] = _record("trachea", airway_vertices, airway_faces, vertex_sets={"carina": carina},
                                    landmarks={"carina": b.airway.carina, "hilum_L": b.airway.hilum["L"],
                                               "hilum_R": b.airway.hilum["R"]})
 

@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 from .implicit import mesh_implicit
-from .spatial import HeightMap, distance_grid
+from .spatial import HeightMap, distance_grid, winding_numbers
 
-__all__ = ["build_heart", "HEART_CLEARANCE_MM"]
+__all__ = ["HEART_CLEARANCE_MM", "build_heart"]
 
 HEART_CLEARANCE_MM = 0.5
 """Gap kept between the heart's underside and the diaphragm's upper surface."""
@@ -21,12 +21,14 @@ _SPACING_MM = 3.0
 
 
 def build_heart(base: np.ndarray, apex: np.ndarray, radii: tuple[float, float], diaphragm_top: HeightMap,
-                obstacles: list[tuple[np.ndarray, np.ndarray]], body_scale: float):
+                obstacles: list[tuple[np.ndarray, np.ndarray]], solids: list[tuple[np.ndarray, np.ndarray]],
+                body_scale: float):
     """(vertices, faces, on_tendon indices) in mm.
 
     ``radii`` are the half-width and half-depth across the long axis at its widest; the shape
-    narrows by a quarter toward the apex. ``obstacles`` (chest wall, sternum) are kept
-    ``_WALL_CLEARANCE_MM`` away."""
+    narrows by a quarter toward the apex. ``obstacles`` (open surfaces: the chest wall) and
+    ``solids`` (closed meshes: the sternum's parts, the cartilages, the airway) are kept ``_WALL_CLEARANCE_MM``
+    away."""
     base, apex = np.asarray(base, float), np.asarray(apex, float)
     axis = apex - base
     length = float(np.linalg.norm(axis))
@@ -45,6 +47,8 @@ def build_heart(base: np.ndarray, apex: np.ndarray, radii: tuple[float, float], 
     clearance_grid = np.full(tuple(shape), np.inf)
     for vertices, faces in obstacles:
         distance_grid(vertices, faces, lo, _SPACING_MM, tuple(shape), cap=3.0 * _SPACING_MM, out=clearance_grid)
+    for vertices, faces in solids:
+        np.minimum(clearance_grid, _signed_distance_grid(vertices, faces, lo, tuple(shape)), out=clearance_grid)
 
     def sdf(points: np.ndarray) -> np.ndarray:
         local = points - centre
@@ -64,6 +68,26 @@ def build_heart(base: np.ndarray, apex: np.ndarray, radii: tuple[float, float], 
     floor = diaphragm_top(vertices[:, :2])
     on_tendon = np.nonzero(np.abs(vertices[:, 2] - (floor + HEART_CLEARANCE_MM)) < 1.0)[0]
     return vertices, faces, on_tendon
+
+
+def _signed_distance_grid(vertices: np.ndarray, faces: np.ndarray, lo: np.ndarray, shape: tuple[int, int, int]):
+    """Distance to a closed mesh, negative inside it. An unsigned distance is not enough: on a
+    3 mm grid the thin shell it forbids around a bone can fall between grid points, and the
+    heart's egg, which reaches the sternum, then took the bone's inside for its own (it sat
+    3.7 mm into the sternum's body and 7 mm into the carina)."""
+    cap = 3.0 * _SPACING_MM
+    grid = distance_grid(vertices, faces, lo, _SPACING_MM, shape, cap=cap)
+    # Grid points inside a solid lie within its bounding box; only those need a winding number.
+    first = np.clip(np.ceil((vertices.min(axis=0) - lo) / _SPACING_MM), 0, np.array(shape) - 1).astype(int)
+    last = np.clip(np.floor((vertices.max(axis=0) - lo) / _SPACING_MM), -1, np.array(shape) - 1).astype(int)
+    if (last < first).any():
+        return grid
+    index = np.stack(np.meshgrid(*[np.arange(a, b + 1) for a, b in zip(first, last)], indexing="ij"), axis=-1)
+    index = index.reshape(-1, 3)
+    inside = winding_numbers(lo + _SPACING_MM * index, vertices, faces) > 0.5
+    cells = tuple(index[inside].T)
+    grid[cells] = -np.minimum(grid[cells], cap)
+    return grid
 
 
 def _trilinear(grid: np.ndarray, lo: np.ndarray, spacing: float, points: np.ndarray) -> np.ndarray:
