@@ -58,8 +58,8 @@ ROTATION_TOLERANCE = 1e-3
 #: The tolerance while a held pose is settled (``FoldGuard.rotation_tolerance``), once per pose: after a
 #: jump the tracker's steps shrink below ``ROTATION_TOLERANCE`` before it has caught up. Settled at
 #: f = -0.114 with the left side paralysed, 0.08 of the inspiratory capacity from the heart guard's last
-#: pose, a heart triangle that had turned over was passed as sound at 1e-3 and mended at 1e-4; every
-#: breathing frame at 1e-4 cost 0.1-0.25 ms more.
+#: pose, a heart triangle that had turned over was passed as sound at 1e-3 and mended at 1e-4. Every
+#: breathing frame at 1e-4 cost up to 0.26 ms more (the quiet pattern's median, 4.92 to 5.18 ms).
 SETTLING_ROTATION_TOLERANCE = 1e-4
 
 
