@@ -347,6 +347,11 @@ class Thorax:
     def holding(self) -> bool:
         return self._held_fraction is not None
 
+    @property
+    def held_steady(self) -> bool:
+        """Whether the held pose has settled, so that ``advance`` leaves it as it is (``HELD_STEADY_M``)."""
+        return self._held_steady
+
     def set_inspiration(self, fraction: float) -> None:
         """Hold the breath at ``fraction`` of the inspiratory capacity: 0 is FRC, 1 is TLC, and negative
         values go below FRC down to residual volume at -ERV/IC."""

@@ -1,7 +1,9 @@
 """Thorax benchmark: milliseconds per ``advance`` for the whole model while it breathes.
 
 Runs each pattern for a few breaths at 60 Hz frames and reports the median and the 95th percentile of
-the wall-clock time per frame, with the element counts of every soft body.
+the wall-clock time per frame, with the element counts of every soft body. Then holds the breath at a few
+poses and reports the same for two seconds of frames after each ``set_inspiration``, with how many frames
+passed before the held pose was left alone (``anatomy.thorax.HELD_STEADY_M``).
 """
 
 from __future__ import annotations
@@ -14,6 +16,11 @@ import numpy as np
 from . import environment
 
 PATTERNS = ("quiet", "deep", "tachypnoea", "cheyne_stokes")
+#: Held poses: (label, style parameters of the quiet pattern, fraction of the inspiratory capacity). The
+#: first needs the fold guards' wider smoothing, the slowest frame the model has.
+HOLDS = (("held f=-0.274, all diaphragm", {"ribcage_share": 0.0}, -0.274),
+         ("held f=0.5, upright", {}, 0.5),
+         ("held TLC, upright", {}, 1.0))
 
 
 def main(quick: bool = False) -> dict:
@@ -48,10 +55,32 @@ def main(quick: bool = False) -> dict:
         ms = np.array(samples[30:]) * 1e3  # the first half second settles the rhythm
         rows.append({"pattern": name, "median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)),
                      "max_ms": float(ms.max()), "frames": int(ms.size)})
-    result = {"environment": environment(), "build_s": build_s, "elements": counts, "patterns": rows}
+    holds = []
+    for label, style, fraction in HOLDS:
+        thorax.set_pattern("quiet", **style)
+        thorax.set_inspiration(fraction)
+        samples, computed = [], []
+        for _ in range(int(2.0 / dt)):
+            t0 = time.perf_counter()
+            thorax.advance(dt)
+            samples.append(time.perf_counter() - t0)
+            computed.append(not thorax.held_steady)
+        ms = np.array(samples) * 1e3
+        left_alone = computed.index(False) + 1 if False in computed else None
+        holds.append({"pose": label, "fraction": fraction, "median_ms": float(np.median(ms)),
+                      "p95_ms": float(np.percentile(ms, 95)), "max_ms": float(ms.max()), "frames": int(ms.size),
+                      "frames_until_left_alone": left_alone})
+    result = {"environment": environment(), "build_s": build_s, "elements": counts, "patterns": rows,
+              "holds": holds}
     print(f"\nthorax build: {build_s:.2f} s; elements: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     print(f"{'pattern':16s} {'median ms':>10s} {'p95 ms':>8s} {'max ms':>8s} {'frames':>7s}")
     for row in rows:
         print(f"{row['pattern']:16s} {row['median_ms']:10.2f} {row['p95_ms']:8.2f} {row['max_ms']:8.2f} "
               f"{row['frames']:7d}")
+    print(f"\n{'held pose':28s} {'median ms':>10s} {'p95 ms':>8s} {'max ms':>8s} {'frames':>7s} {'left alone after':>17s}")
+    for row in holds:
+        count = row["frames_until_left_alone"]
+        after = "never" if count is None else f"{count} frame{'' if count == 1 else 's'}"
+        print(f"{row['pose']:28s} {row['median_ms']:10.2f} {row['p95_ms']:8.2f} {row['max_ms']:8.2f} "
+              f"{row['frames']:7d} {after:>17s}")
     return result

@@ -129,6 +129,7 @@ def test_a_settled_held_pose_is_left_alone_until_a_press_or_a_new_pattern(thorax
     held = {organ_id: thorax.positions(organ_id) for organ_id in thorax.deformable_ids}
     readouts = thorax.readouts()
     assert abs(readouts["lung_volume_above_frc_ml"] - readouts["target_volume_above_frc_ml"]) < 0.01
+    assert thorax.held_steady
     for _ in range(5):
         thorax.advance(1 / 60)
     assert posed == []
@@ -138,6 +139,7 @@ def test_a_settled_held_pose_is_left_alone_until_a_press_or_a_new_pattern(thorax
     # A press is made at the next frame; after the lift, frames go on until the dent has relaxed away.
     vertex = outermost(thorax, "lung_R", (1.0, 0.0, 0.0))
     thorax.press("lung_R", thorax.touch_surfaces(["lung_R"])["lung_R"][vertex], (-0.006, 0.0, 0.0))
+    assert not thorax.held_steady
     thorax.advance(1 / 60)
     assert len(posed) == 1 and dent_mm(thorax, "lung_R")[vertex] == pytest.approx(6.0, abs=1e-6)
     thorax.lift()
