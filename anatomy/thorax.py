@@ -78,7 +78,7 @@ HOLD_STEP = 0.05
 #: A held pose is left as it is by ``advance`` once the volume feedback would move the domes by less than
 #: ``HELD_STEADY_M`` (or they sit at their limit), nothing is pressed, no organ is held after a fault and
 #: every soft body lies within ``HELD_STEADY_M`` of its breathing pose (no dent still relaxing): the frame
-#: would recompute it unchanged, 60 times a second (14 ms each at f = -0.274 with all of a breath on the
+#: would recompute it unchanged, 60 times a second (22 ms each at f = -0.274 with all of a breath on the
 #: diaphragm, where the fold guards smooth wide). The feedback settles that far within about half a
 #: second. Relaxation stops when a sweep moves nothing measurable, so a relaxed dent may keep a trace.
 HELD_STEADY_M = 1e-7
