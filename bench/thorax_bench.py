@@ -52,9 +52,7 @@ def main(quick: bool = False) -> dict:
             t0 = time.perf_counter()
             thorax.advance(dt)
             samples.append(time.perf_counter() - t0)
-        ms = np.array(samples[30:]) * 1e3  # the first half second settles the rhythm
-        rows.append({"pattern": name, "median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)),
-                     "max_ms": float(ms.max()), "frames": int(ms.size)})
+        rows.append({"pattern": name, **_frame_times(samples[30:])})  # the first half second settles the rhythm
     holds = []
     for label, style, fraction in HOLDS:
         thorax.set_pattern("quiet", **style)
@@ -65,10 +63,8 @@ def main(quick: bool = False) -> dict:
             thorax.advance(dt)
             samples.append(time.perf_counter() - t0)
             computed.append(not thorax.held_steady)
-        ms = np.array(samples) * 1e3
         left_alone = computed.index(False) + 1 if False in computed else None
-        holds.append({"pose": label, "fraction": fraction, "median_ms": float(np.median(ms)),
-                      "p95_ms": float(np.percentile(ms, 95)), "max_ms": float(ms.max()), "frames": int(ms.size),
+        holds.append({"pose": label, "fraction": fraction, **_frame_times(samples),
                       "frames_until_left_alone": left_alone})
     result = {"environment": environment(), "build_s": build_s, "elements": counts, "patterns": rows,
               "holds": holds}
@@ -84,3 +80,9 @@ def main(quick: bool = False) -> dict:
         print(f"{row['pose']:28s} {row['median_ms']:10.2f} {row['p95_ms']:8.2f} {row['max_ms']:8.2f} "
               f"{row['frames']:7d} {after:>17s}")
     return result
+
+
+def _frame_times(seconds: list[float]) -> dict:
+    ms = np.array(seconds) * 1e3
+    return {"median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)), "max_ms": float(ms.max()),
+            "frames": int(ms.size)}
