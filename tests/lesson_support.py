@@ -8,12 +8,23 @@ from pathlib import Path
 from server.lesson_runtime import LessonSetup
 from server.lessons import load_lesson
 
-__all__ = ["KEY", "lesson_folder", "markdown_with", "press", "setup_for", "with_step_text"]
+__all__ = [
+    "KEY",
+    "QUIZ_MOVES_ON",
+    "lesson_folder",
+    "markdown_with",
+    "press",
+    "saved_lesson",
+    "setup_for",
+    "with_step_text",
+]
 
 KEY = "lesson-key-42"
 
 # Five steps: each moves the camera somewhere else and changes what is visible, so a test can tell
-# the steps apart from what a browser is sent.
+# the steps apart from what a browser is sent. The quiz steps advance on a click: the tests step
+# by hand, and the default (move on a few seconds after everyone answered) raced them on a slow
+# machine. QUIZ_MOVES_ON tests that default.
 GOOD = """
 title = "Test lesson"
 audience = "tests"
@@ -35,6 +46,7 @@ arrow_to = [-0.03, 0.09, -0.07]
 [[step]]
 title = "Left"
 text = "Now from the left."
+advance = "click"
 [step.camera]
 preset = "left"
 duration_s = 0.3
@@ -51,6 +63,7 @@ explanation = "B is right."
 [[step]]
 title = "Right"
 text = "And from the right."
+advance = "click"
 [step.camera]
 preset = "right"
 duration_s = 0.3
@@ -82,6 +95,27 @@ text = "Breathing again."
 paused = false
 """
 
+# A quiz step with the default advance: it moves on by itself once every follower (lecture) or
+# the student (self-paced) has answered, after time to read the explanation.
+QUIZ_MOVES_ON = """
+title = "Quiz moves on"
+audience = "tests"
+language = "en"
+
+[[step]]
+title = "Ask"
+[step.quiz]
+kind = "choice"
+question = "Which is right?"
+choices = ["A", "B"]
+answers = ["A"]
+explanation = "A is right."
+
+[[step]]
+title = "After"
+text = "The next step."
+"""
+
 # Refused when loaded: the message names the problem, and its text must reach the GUI escaped.
 BROKEN = """
 title = "Broken"
@@ -109,6 +143,13 @@ def lesson_folder(root: Path) -> Path:
     (folder / "good.toml").write_text(GOOD, encoding="utf-8")
     (folder / "broken.toml").write_text(BROKEN, encoding="utf-8")
     return folder
+
+
+def saved_lesson(root: Path, text: str, name: str):
+    """``text`` written to ``root/lessons/name.toml`` and loaded, for ``setup_for(root, lesson=...)``."""
+    path = lesson_folder(root) / f"{name}.toml"
+    path.write_text(text, encoding="utf-8")
+    return load_lesson(path)
 
 
 def setup_for(root: Path, **options) -> LessonSetup:

@@ -7,11 +7,21 @@ visible, so the tests read a presenter's and a follower's camera and node messag
 from __future__ import annotations
 
 import logging
+import time
 
 import pytest
 
 from server.progress import ProgressStore, QuizAnswer
-from tests.lesson_support import KEY, markdown_with, press, setup_for, with_step_text
+from server.lesson_text import MIN_REVIEW_S
+from tests.lesson_support import (
+    KEY,
+    QUIZ_MOVES_ON,
+    markdown_with,
+    press,
+    saved_lesson,
+    setup_for,
+    with_step_text,
+)
 from tests.server_support import eventually, settle
 
 LUNG = "/thorax/lungs/left"
@@ -201,6 +211,35 @@ def test_a_click_quiz_is_answered_by_clicking_an_organ_in_the_scene(lecture):
     press(presenter, "Next step ▶")
     # No click quiz, no click bindings.
     assert eventually(lambda: app.lessons.index == 3 and not app.lessons.clicks.active, 30.0)
+
+
+def test_a_quiz_step_moves_on_by_itself_once_every_follower_has_answered(app_factory, clients, tmp_path):
+    lesson = saved_lesson(tmp_path, QUIZ_MOVES_ON, "moves_on")
+    app = app_factory(presenter_key=KEY, lessons=setup_for(tmp_path, lesson=lesson), stylus=False)
+    presenter = clients(app)
+    presenter.set_value(presenter.wait_gui("Presenter key").uuid, KEY)
+    press(presenter, "Present")
+    first, second = clients(app), clients(app)
+    for follower in (first, second):
+        assert follower.wait_until(lambda f=follower: bool(markdown_with(f, "step 1 of 2")), 30.0)
+    assert presenter.wait_until(lambda: bool(markdown_with(presenter, "Moves on once the class")), 30.0)
+
+    press(first, "A")
+    assert first.wait_until(lambda: bool(markdown_with(first, "**Correct.**")), 30.0)
+    settle(app)
+    # One follower of two has answered: the lesson waits for the other.
+    assert app.lessons.advance_at is None and app.lessons.index == 0
+
+    before_last_answer = time.monotonic()
+    press(second, "B")
+    assert second.wait_until(lambda: bool(markdown_with(second, "**Not quite.**")), 30.0)
+    settle(app)
+    # The presenter's own answer is not awaited; the explanation gets its reading time.
+    assert app.lessons.advance_at is not None
+    assert app.lessons.advance_at >= before_last_answer + MIN_REVIEW_S
+    assert eventually(lambda: app.lessons.index == 1, 30.0)
+    assert first.wait_until(lambda: bool(markdown_with(first, "step 2 of 2")), 30.0)
+    assert second.wait_until(lambda: bool(markdown_with(second, "step 2 of 2")), 30.0)
 
 
 def test_a_step_holds_the_breath_presses_the_stylus_and_moves_on_by_itself(lecture):

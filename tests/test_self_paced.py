@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import functools
+import time
 
 import numpy as np
 import pytest
 
 from server.breath_table import BreathKey, BreathTable, BreathTables, render_entries, table_volumes
+from server.lesson_text import MIN_REVIEW_S
 from server.sim_loop import SimLoop
-from tests.lesson_support import markdown_with, press, setup_for
+from tests.lesson_support import QUIZ_MOVES_ON, markdown_with, press, saved_lesson, setup_for
 from tests.server_support import eventually, settle
 from tests.thorax_double import build_thorax_double
 
@@ -107,6 +109,24 @@ def test_a_named_students_step_and_score_survive_a_restart(self_paced, clients):
     press(back, "Keep my progress")
     assert back.wait_until(lambda: bool(markdown_with(back, "step 3 of 5")), 30.0)
     assert back.wait_until(lambda: bool(markdown_with(back, "**Score:** 1 of 1")), 30.0)
+
+
+def test_a_students_quiz_step_moves_on_by_itself_after_their_answer(self_paced, clients, tmp_path):
+    app = self_paced(lesson=saved_lesson(tmp_path, QUIZ_MOVES_ON, "moves_on"))
+    first, second = clients(app), clients(app)
+    for client in (first, second):
+        assert client.wait_until(lambda c=client: bool(markdown_with(c, "step 1 of 2")), 30.0)
+    before_answer = time.monotonic()
+    press(first, "A")
+    assert first.wait_until(lambda: bool(markdown_with(first, "**Correct.**")), 30.0)
+    settle(app)
+    students = [app.lessons.students[i] for i in sorted(app.lessons.students)]
+    assert students[0].advance_at >= before_answer + MIN_REVIEW_S
+    assert students[1].advance_at is None
+    assert first.wait_until(lambda: bool(markdown_with(first, "step 2 of 2")), 30.0)
+    settle(app)
+    # The other student, who has not answered, is still on the question.
+    assert [s.index for s in students] == [1, 0]
 
 
 def test_a_students_actions_are_their_own(self_paced, clients):
