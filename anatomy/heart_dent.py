@@ -1,24 +1,26 @@
-"""The heart giving way where the lungs press into it.
+"""The heart giving way where the lungs and the chest wall press into it.
 
 Below FRC the diaphragm lifts the heart's front 20-25 mm behind the anterior chest wall while the wall
 sinks 10 mm, so the heart slides about 30 mm up behind the lungs' anterior borders, which ride the wall,
 and into the free band of lung around the face that rests on it. At residual volume, upright, 250 lung
 vertices were inside the heart, up to 16 mm deep. The lungs cannot give way there: pushed off the heart
-along its normal, their anterior borders left the chest wall by 11.5 mm. The heart is the softer
-neighbour, so it takes the lungs' imprint.
+along its normal, their anterior borders left the chest wall by 11.5 mm. Where no lung lies between them,
+the heart rose into the wall itself: 14 mm into the left costal cartilages 2-3, 8 mm into the sternum, 9 mm
+into the main bronchi. The heart is the softer neighbour, so it takes the imprint of both.
 
-Each frame, after the lungs have moved, the lung vertices that lay near the heart at rest are tested
-against the heart's surface. Each one inside it, or nearer than ``CLEARANCE_M``, asks the corners of the
-heart triangle nearest it to sink by the shortfall. The depths are spread a few rings over the heart's
-mesh (each vertex takes the larger of its own depth and its neighbours' mean), so the imprint has sloping
-sides, and each heart vertex sinks by its share (``give``) of its depth along its normal, smoothed over
-the imprint. The underside, which rides the diaphragm, never moves, and the imprint fades out toward it.
+Each frame, after the lungs have moved, the pressing points (lung vertices, and chest-wall and airway
+vertices) that lay near the heart at rest are tested against the heart's surface. Each one inside it, or
+nearer than ``CLEARANCE_M``, asks the corners of the heart triangle nearest it to sink by the shortfall.
+The depths are spread a few rings over the heart's mesh (each vertex takes the larger of its own depth
+and its neighbours' mean), so the imprint has sloping sides, and each heart vertex sinks by its share
+(``give``) of its depth along its normal, smoothed over the imprint. The underside, which rides the
+diaphragm, never moves, and the imprint fades out toward it.
 
-The nearest triangle is tracked per lung vertex: from the last one, a walk over the triangles around its
-corners steps to a closer one while there is one (the heart is smooth and closed). A vertex is walked only
-when it may have come within reach: each keeps its last gap as slack, less the most that any tracked lung
-vertex and any heart vertex have moved since, so most frames walk only the few hundred lung vertices that
-lie against the heart.
+The nearest triangle is tracked per pressing point: from the last one, a walk over the triangles around
+its corners steps to a closer one while there is one (the heart is smooth and closed). A point is walked
+only when it may have come within reach: each keeps its last gap as slack, less the most that any tracked
+point and any heart vertex have moved since, so most frames walk only the few hundred points that lie
+against the heart.
 """
 
 from __future__ import annotations
@@ -32,9 +34,17 @@ from .fold_guard import incident_faces
 from .geometry.meshing import vertex_neighbours
 from .geometry.spatial import TriangleIndex, _closest_on_triangle
 
-__all__ = ["CLEARANCE_M", "MAX_DENT_M", "NORMAL_PASSES", "SPREAD_PASSES", "TURNED_COS", "HeartDent"]
+__all__ = [
+    "CLEARANCE_M",
+    "MAX_DENT_M",
+    "NORMAL_PASSES",
+    "SEARCH_CELL_M",
+    "SPREAD_PASSES",
+    "TURNED_COS",
+    "HeartDent",
+]
 
-#: How far outside the heart a lung vertex is kept. The free band around the lungs' faces on the heart
+#: How far outside the heart a pressing point is kept. The free band around the lungs' faces on the heart
 #: lies 1 mm off it at rest, which this leaves alone.
 CLEARANCE_M = 0.0005
 #: Deepest imprint, m: the lungs' borders reach 16 mm into the carried heart at residual volume, and a
@@ -47,23 +57,29 @@ SPREAD_PASSES = 4
 #: turns its normals by up to 14 degrees over one 2.5 mm edge in places; pushed 10 mm along those, the
 #: corners of a triangle at the top of the left ventricle crossed and it turned over at residual volume.
 NORMAL_PASSES = 3
-#: An imprint turning a triangle past this cosine (32 degrees) from the carried heart lists it for the fold
+#: An imprint turning a triangle past this cosine (22 degrees) from the carried heart lists it for the fold
 #: guard (``last_faces``). A fold is a turn against the surface around a triangle, and the imprint turns
 #: that surface too: at residual volume, with all of the breath on the diaphragm, it turned one triangle
 #: 37 degrees (unlisted past 45) and the surface beside it the other way, 98 degrees apart in all, and the
-#: triangle folded. Testing every triangle an imprint moves cost 0.7-2 ms a frame.
-TURNED_COS = 0.85
-#: Most steps of the nearest-triangle walk per lung vertex and frame (each crosses a triangle, about 3 mm);
+#: triangle folded. The chest wall's imprint is steeper: at f = -0.15 upright one it turned under 32
+#: degrees folded. Testing every triangle an imprint moves cost 0.7-2 ms a frame.
+TURNED_COS = 0.93
+#: Most steps of the nearest-triangle walk per pressing point and frame (each crosses a triangle, about 3 mm);
 #: a pose held after a jump may need many.
 WALK_STEPS = 200
+#: Grid cell of the searches for the heart triangle nearest a point far from it, m: finer grids visit more
+#: cells, coarser ones more triangles (10 mm took 0.5 s for 68,000 points up to 40 mm away; 5 and 15 mm, 0.8
+#: and 0.6 s).
+SEARCH_CELL_M = 0.01
 
 
 @dataclass
 class HeartDent:
-    """Lung vertices ``rows`` tracked against the heart, and what the imprint needs of the heart's mesh."""
+    """Pressing points ``rows`` (lung, chest-wall and airway points) tracked against the heart, and what the
+    imprint needs of the heart's mesh."""
 
     rows: np.ndarray
-    """(R,) lung vertex ids tracked."""
+    """(R,) ids of the pressing points tracked (rows of :meth:`imprint`'s ``pressing``)."""
     faces: np.ndarray
     """(F, 3) the heart's triangles."""
     incident_start: np.ndarray
@@ -80,7 +96,7 @@ class HeartDent:
     """(R,) per row, the heart triangle nearest it when last walked."""
     slack: np.ndarray
     """(R,) how much nearer the heart each row may come before it is walked again."""
-    last_lungs: np.ndarray
+    last_points: np.ndarray
     last_heart: np.ndarray
     """The tracked rows' and the heart's positions at the last :meth:`imprint` (or at rest)."""
     last_pressing: int = 0
@@ -93,12 +109,14 @@ class HeartDent:
     _depth: np.ndarray = field(repr=False, default=None)
     _slot: np.ndarray = field(repr=False, default=None)
     _heart_rows: np.ndarray = field(repr=False, default=None)
+    _rows_used: int = field(repr=False, default=0)
 
     @staticmethod
-    def build(lung_rest: np.ndarray, rows: np.ndarray, heart_rest: np.ndarray, heart_faces: np.ndarray,
+    def build(pressing_rest: np.ndarray, rows: np.ndarray, heart_rest: np.ndarray, heart_faces: np.ndarray,
               give: np.ndarray, reach_m: float) -> HeartDent:
-        """Tracks those of ``rows`` (lung vertex ids) that lie within ``reach_m`` of the heart at rest."""
-        lung_rest = _points("lung_rest", lung_rest)
+        """Tracks those of ``rows`` (ids of points that may press into the heart: lung vertices, chest-wall
+        vertices) that lie within ``reach_m`` of the heart at rest."""
+        pressing_rest = _points("pressing_rest", pressing_rest)
         heart_rest = _points("heart_rest", heart_rest)
         heart_faces = np.ascontiguousarray(heart_faces, dtype=np.int64)
         if heart_faces.ndim != 2 or heart_faces.shape[1] != 3 or not len(heart_faces) \
@@ -106,14 +124,15 @@ class HeartDent:
             raise ValueError(f"heart_faces: expected (F > 0, 3) corner ids in 0..{len(heart_rest) - 1}, got "
                              f"shape {heart_faces.shape}")
         rows = np.unique(np.asarray(rows, dtype=np.int64))
-        if rows.size and (rows[0] < 0 or rows[-1] >= len(lung_rest)):
-            raise ValueError(f"rows: lung vertex ids must lie in 0..{len(lung_rest) - 1}")
+        if rows.size and (rows[0] < 0 or rows[-1] >= len(pressing_rest)):
+            raise ValueError(f"rows: ids of pressing points must lie in 0..{len(pressing_rest) - 1}")
         give = np.asarray(give, dtype=np.float64)
         if give.shape != (len(heart_rest),) or not ((give >= 0.0) & (give <= 1.0)).all():
             raise ValueError(f"give: expected ({len(heart_rest)},) shares in [0, 1], got shape {give.shape}")
         if not reach_m > 0:
             raise ValueError(f"reach_m: expected a distance > 0, got {reach_m!r}")
-        _, _, nearest = TriangleIndex(heart_rest, heart_faces, cell=reach_m).closest(lung_rest[rows], reach_m)
+        index = TriangleIndex(heart_rest, heart_faces, cell=min(reach_m, SEARCH_CELL_M))
+        _, _, nearest = index.closest_far(pressing_rest[rows], reach_m)
         near = nearest >= 0
         incident_start, incident = incident_faces(len(heart_rest), heart_faces)
         neighbour_start, neighbours = vertex_neighbours(len(heart_rest), heart_faces)
@@ -121,15 +140,20 @@ class HeartDent:
         return HeartDent(rows, heart_faces, incident_start, incident,
                          neighbour_start.astype(np.int64), neighbours.astype(np.int64), give.copy(), give > 0.0,
                          np.ascontiguousarray(nearest[near], dtype=np.int64),
-                         np.zeros(len(rows)), np.ascontiguousarray(lung_rest[rows]), heart_rest.copy(),
+                         np.zeros(len(rows)), np.ascontiguousarray(pressing_rest[rows]), heart_rest.copy(),
                          _depth=np.zeros(len(heart_rest)), _slot=np.full(len(heart_rest), -1, dtype=np.int64),
                          _heart_rows=np.arange(len(heart_rest), dtype=np.int64))
 
-    def imprint(self, lung_positions: np.ndarray, heart_positions: np.ndarray) -> np.ndarray:
-        """The heart at ``heart_positions`` (H, 3; not changed) sunk where the lung vertices of
-        ``lung_positions`` are inside it or within ``CLEARANCE_M`` of it: a new array, or
-        ``heart_positions`` itself when no lung vertex is."""
-        for name, array, rows in (("lung_positions", lung_positions, None), ("heart_positions", heart_positions,
+    def imprint(self, pressing: np.ndarray, heart_positions: np.ndarray, below: int | None = None) -> np.ndarray:
+        """The heart at ``heart_positions`` (H, 3; not changed) sunk where the tracked rows of ``pressing``
+        are inside it or within ``CLEARANCE_M`` of it: a new array, or ``heart_positions`` itself when none
+        is.
+
+        ``below``: only the tracked rows with ids below it press this time (default: all). The others are
+        neither tested nor tracked, and are walked afresh from their last triangles when next they press:
+        a caller leaves out points that cannot reach the heart for a while, and brings them back where they
+        left, for each tracked row still walked as the heart slides by costs time."""
+        for name, array, rows in (("pressing", pressing, None), ("heart_positions", heart_positions,
                                                                               len(self.movable))):
             if not (isinstance(array, np.ndarray) and array.dtype == np.float64 and array.ndim == 2
                     and array.shape[1] == 3 and array.flags.c_contiguous):
@@ -137,13 +161,18 @@ class HeartDent:
                                  f"{getattr(array, 'dtype', type(array).__name__)} {np.shape(array)}")
             if rows is not None and len(array) != rows:
                 raise ValueError(f"{name}: expected {rows} rows, got {len(array)}")
-        if len(self.rows) and len(lung_positions) <= self.rows[-1]:
-            raise ValueError(f"lung_positions: expected more than {self.rows[-1]} rows, got {len(lung_positions)}")
+        if len(self.rows) and len(pressing) <= self.rows[-1]:
+            raise ValueError(f"pressing: expected more than {self.rows[-1]} rows, got {len(pressing)}")
+        used = len(self.rows) if below is None else int(np.searchsorted(self.rows, below))
+        # Rows left out for a while were not tracked meanwhile: their slack says nothing now.
+        self.slack[self._rows_used:used] = 0.0
+        self._rows_used = used
         depth = self._depth
         depth[:] = 0.0
-        self.last_pressing = int(_find(lung_positions, self.rows, self.last_lungs, heart_positions,
+        self.last_pressing = int(_find(pressing, self.rows[:used], self.last_points[:used], heart_positions,
                                        self._heart_rows, self.last_heart, self.faces, self.incident_start,
-                                       self.incident, self.nearest, self.slack, CLEARANCE_M, WALK_STEPS, depth))
+                                       self.incident, self.nearest[:used], self.slack[:used], CLEARANCE_M,
+                                       WALK_STEPS, depth))
         self.last_depth_m = 0.0
         self.last_faces = np.zeros(0, dtype=np.int64)
         if not self.last_pressing:

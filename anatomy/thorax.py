@@ -13,7 +13,8 @@ One frame (``advance``):
    ChainMail deform moves the muscle between. The heart takes the motion of the diaphragm beneath it,
    fully at its underside and less with height (``anatomy.heart_motion``).
 5. The lungs follow the inner chest wall, the diaphragm and the heart over their whole contact area; the
-   heart takes their imprint where they reach into it (``anatomy.heart_dent``).
+   heart takes their imprint where they reach into it, and below FRC the chest wall's and the bronchi's
+   (``anatomy.heart_dent``).
 6. The lung meshes' volume is measured; the difference from the pattern corrects the next frame's
    tendon descent (the diaphragm contracts until the lungs hold what the pattern asks, as in life).
 
@@ -41,7 +42,9 @@ from .binding import CarrierSpace
 from .cage import IDENTITY, RibCage, RigidPose
 from .containment import OrganGuard
 from .fold_guard import ROTATION_TOLERANCE, SETTLING_ROTATION_TOLERANCE, FoldGuard, watched_faces
-from .heart_dent import HeartDent
+from .geometry.meshing import surface_samples
+from .geometry.spatial import TriangleIndex
+from .heart_dent import SEARCH_CELL_M, HeartDent
 from .heart_motion import HeartCarrier
 from .ids import rib_id
 from .measure import enclosed_volume
@@ -92,6 +95,12 @@ HEART_DENT_REACH_M = 0.04
 #: takes all. Sunk 6 mm beside the held underside, a triangle there turned over with all of the breath on
 #: the diaphragm at f = -0.25.
 IMPRINT_TAPER_SHARE = 0.2
+#: Organ groups whose surfaces near the heart at rest imprint it too, as the lungs do: where no lung lies
+#: between them, the rising heart went into the chest wall and the main bronchi below FRC.
+HEART_OBSTACLE_GROUPS = ("ribs", "cartilages", "sternum", "intercostals", "airway")
+#: The bones press with points this far apart on their surfaces, not only their vertices: the heart's front
+#: rose 5 mm into the sternum's body through a triangle 8 mm across whose corners all cleared it.
+HEART_OBSTACLE_SPACING_M = 0.002
 EXAGGERATION_RANGE = (1.0, 10.0)
 #: Largest dome descent (or rise) the model commands, m: deep breaths reach 6-10 cm in life (Wade 1954);
 #: past it the lungs fall short of the pattern's volume, and the readouts show it.
@@ -159,6 +168,7 @@ class Thorax:
         # The lungs rest on the diaphragm and on the heart: one carrier space holds both.
         self._floor = CarrierSpace.of(["diaphragm", "heart"], rest, faces)
         self._lung_material = chosen["lungs"]
+        self._gather_heart_obstacles()
         self._guards = {organ: OrganGuard(organ, coupler, log) for organ, coupler in
                         (("cartilages", self.cartilages), ("diaphragm", self.diaphragm))}
         fit_key = self._lung_fit_key(chosen) if fit_triangulation else None
@@ -219,18 +229,52 @@ class Thorax:
         self._wall_bones = RigidRows.of(bone_points)
         self._wall_bone_rows = np.concatenate(bone_rows) if bone_rows else np.zeros(0, dtype=np.int64)
         self._wall_positions = np.full((int(self._wall.offsets[-1]), 3), np.nan)
-        # Every lung vertex near the heart that is not bound to it or anchored may press into it.
+        # Every lung vertex near the heart that is not bound to it or anchored may press into it, and so may
+        # the chest wall and the airway (after the lungs in ``_pressing``, the points it is given).
         heart = self.organs["heart"]
-        loose = np.setdiff1d(np.arange(len(self.lungs.mesh.vertices)),
-                             np.concatenate([self.lungs.on_heart, self.lungs.fixed]))
+        lung_count = len(self.lungs.mesh.vertices)
+        loose = np.setdiff1d(np.arange(lung_count), np.concatenate([self.lungs.on_heart, self.lungs.fixed]))
+        self._pressing = np.vstack([self.lungs.mesh.vertices, self._heart_obstacles_rest])
         give = np.clip((1.0 - self.heart.share) / IMPRINT_TAPER_SHARE, 0.0, 1.0)
-        self.heart_dent = HeartDent.build(self.lungs.mesh.vertices, loose, heart.vertices, heart.faces, give,
-                                          HEART_DENT_REACH_M)
+        self.heart_dent = HeartDent.build(self._pressing, np.concatenate([loose, lung_count + np.arange(
+            len(self._heart_obstacles_rest))]), heart.vertices, heart.faces, give, HEART_DENT_REACH_M)
         # Each soft body's step is guarded: a failure in one holds that organ and the rest breathes on.
         self._guards["lungs"] = OrganGuard("lungs", self.lungs, log)
         self._lung_faces = {side: np.ascontiguousarray(self.organs[f"lung_{side}"].faces, dtype=np.int64)
                             for side in "LR"}
         self._rest_volume_ml = {side: self._lung_volume_ml(side, self.organs[f"lung_{side}"].vertices) for side in "LR"}
+
+    def _gather_heart_obstacles(self) -> None:
+        """The chest-wall and airway points that may come within ``HEART_DENT_REACH_M`` of the heart: the
+        bones' surfaces near it sampled every ``HEART_OBSTACLE_SPACING_M`` (posed together each frame), then
+        the soft organs' vertices near it (rows of their deformed positions). ``HeartDent.build`` keeps
+        those that lie within reach at rest."""
+        heart = self.organs["heart"]
+        index = TriangleIndex(heart.vertices, heart.faces, cell=SEARCH_CELL_M)
+        bones, soft = [], {}
+        for organ_id, organ in self.organs.items():
+            if organ.group not in HEART_OBSTACLE_GROUPS:
+                continue
+            if organ_id not in self.rigid_ids:
+                near = np.flatnonzero(index.closest_far(organ.vertices, HEART_DENT_REACH_M)[2] >= 0)
+                if len(near):
+                    soft[organ_id] = near
+                continue
+            # A triangle with a point within reach has a corner within reach and an edge of it.
+            faces = np.asarray(organ.faces, dtype=np.int64)
+            corners = organ.vertices[faces]
+            longest = float(np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max())
+            found = index.closest_far(organ.vertices, HEART_DENT_REACH_M + longest)[2] >= 0
+            faces = faces[found[faces].any(axis=1)]
+            if not len(faces):
+                continue
+            used, local = np.unique(faces, return_inverse=True)
+            bones.append((organ_id, surface_samples(organ.vertices[used], local.reshape(-1, 3),
+                                                    HEART_OBSTACLE_SPACING_M)))
+        self._heart_obstacle_bones = RigidRows.of(bones)
+        self._heart_obstacle_soft_rows = soft
+        soft_rest = [self.organs[organ_id].vertices[rows] for organ_id, rows in soft.items()]
+        self._heart_obstacles_rest = np.vstack([self._heart_obstacle_bones.points, *soft_rest])
 
     def _lung_fit_key(self, materials: Mapping) -> str:
         """What the lungs' fitted flips depend on (``anatomy.triangulation_fit.fit_key``)."""
@@ -502,14 +546,39 @@ class Thorax:
         guards["lungs"].step(wall, floor, [p for p in presses if p.organ_id != "diaphragm"])
         deformable.update(guards["lungs"].positions())
         self._carried_heart = deformable["heart"]
-        heart = self.heart_dent.imprint(np.vstack([deformable[organ_id] for organ_id in LUNG_IDS]),
-                                        self._carried_heart)
+        pressing, below = self._pressing_points(rib_fraction, descent_left_m, descent_right_m, poses, deformable)
+        heart = self.heart_dent.imprint(pressing, self._carried_heart, below)
         if heart is not self._carried_heart and self.imprint_fold_guard is not None:
             self.imprint_fold_guard.mend(heart, also=self.heart_dent.last_faces)
         deformable["heart"] = heart
         self._poses = poses
         self._deformable = deformable
         self._tendon = tendon
+
+    def _pressing_points(self, rib_fraction: float, descent_left_m: float, descent_right_m: float,
+                         poses: Mapping[str, RigidPose],
+                         deformable: Mapping[str, np.ndarray]) -> tuple[np.ndarray, int]:
+        """The points that may press into the heart this frame (the lungs, then the chest wall and airway) and
+        the row below which they do (past the lungs only when the wall may reach the heart)."""
+        pressing = self._pressing
+        start = 0
+        for organ_id in LUNG_IDS:
+            stop = start + len(deformable[organ_id])
+            pressing[start:stop] = deformable[organ_id]
+            start = stop
+        # Only a dome risen above its FRC place, or ribs turned past it toward expiration, bring the heart and
+        # the wall together: at FRC and above none of the wall is inside the carried heart, which sinks away
+        # from it. Tracking its 50,000 points as the heart slid past them took the imprint from 0.4 to 2.1 ms
+        # a frame of a quiet breath.
+        if min(rib_fraction, descent_left_m, descent_right_m) >= 0.0:
+            return pressing, start
+        bones = self._heart_obstacle_bones
+        stop = start + len(bones.points)
+        pressing[start:stop] = bones.pose({carrier: poses.get(carrier, IDENTITY) for carrier in bones.carriers})
+        for organ_id, rows in self._heart_obstacle_soft_rows.items():
+            start, stop = stop, stop + len(rows)
+            pressing[start:stop] = deformable[organ_id][rows]
+        return pressing, len(pressing)
 
     def _solve(self, volume_above_frc_ml: float, settle: bool, dt: float = 0.0) -> None:
         fraction = self._rib_fraction(volume_above_frc_ml)

@@ -17,7 +17,7 @@ import trimesh
 
 from anatomy.geometry import build_geometry, rib_centroid_path
 from anatomy.geometry.holcombe import HOLCOMBE_2016
-from anatomy.geometry.meshing import vertex_normals
+from anatomy.geometry.meshing import surface_samples, vertex_normals
 from anatomy.geometry.spatial import TriangleIndex, winding_numbers
 from anatomy.ids import GROUPS, ORGAN_IDS, TISSUES
 from anatomy.organ import Organ
@@ -456,3 +456,25 @@ def test_thoracic_kyphosis_is_about_40_degrees(male):
     assert 33.0 < angle < 42.0
     heads = [mm(male[f"vertebra_T{n:02d}"].landmarks["body_centre"])[1] for n in range(1, 13)]
     assert int(np.argmin(heads)) + 1 in (6, 7, 8)      # most posterior near the apex, T7
+
+
+def test_surface_samples_cover_every_triangle_to_the_spacing():
+    # A long sliver and a small triangle: the sliver is gridded, the small one gives its corners only.
+    vertices = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.003, 0.0],
+                         [0.02, 0.0, 0.0], [0.021, 0.0, 0.0], [0.02, 0.001, 0.0]])
+    faces = np.array([[0, 1, 2], [3, 4, 5]])
+    samples = surface_samples(vertices, faces, 0.002)
+    np.testing.assert_array_equal(samples[:6], vertices)
+    # ceil(10.44 / 2) = 6 steps a side: 28 grid points, less the 3 corners.
+    assert len(samples) == 6 + 25
+    rng = np.random.default_rng(1)
+    u, v = rng.uniform(size=(2, 2000))
+    flip = u + v > 1.0
+    u[flip], v[flip] = 1.0 - u[flip], 1.0 - v[flip]
+    for face in faces:
+        a, b, c = vertices[face]
+        points = a + u[:, None] * (b - a) + v[:, None] * (c - a)
+        gaps = np.linalg.norm(points[:, None] - samples[None], axis=2).min(axis=1)
+        assert gaps.max() <= 0.002
+    with pytest.raises(ValueError, match="spacing: expected a distance > 0"):
+        surface_samples(vertices, faces, 0.0)

@@ -140,11 +140,11 @@ def test_bad_input_is_refused_by_name():
     lungs = np.ascontiguousarray(heart[::5] * 0.9)
     every = np.arange(len(lungs))
     give = np.ones(len(heart))
-    with pytest.raises(ValueError, match=r"lung_rest: expected finite points of shape \(N, 3\)"):
+    with pytest.raises(ValueError, match=r"pressing_rest: expected finite points of shape \(N, 3\)"):
         HeartDent.build(lungs[:, :2], every, heart, faces, give, 0.01)
     with pytest.raises(ValueError, match=r"heart_faces: expected \(F > 0, 3\) corner ids"):
         HeartDent.build(lungs, every, heart, faces + len(heart), give, 0.01)
-    with pytest.raises(ValueError, match=r"rows: lung vertex ids must lie in 0\.\."):
+    with pytest.raises(ValueError, match=r"rows: ids of pressing points must lie in 0\.\."):
         HeartDent.build(lungs, every + 1, heart, faces, give, 0.01)
     with pytest.raises(ValueError, match=r"give: expected \(\d+,\) shares in \[0, 1\]"):
         HeartDent.build(lungs, every, heart, faces, give[1:], 0.01)
@@ -153,11 +153,32 @@ def test_bad_input_is_refused_by_name():
     with pytest.raises(ValueError, match="reach_m: expected a distance > 0"):
         HeartDent.build(lungs, every, heart, faces, give, 0.0)
     dent = HeartDent.build(lungs, every, heart, faces, give, 0.01)
-    with pytest.raises(ValueError, match="lung_positions: expected a C-contiguous float64"):
+    with pytest.raises(ValueError, match="pressing: expected a C-contiguous float64"):
         dent.imprint(lungs.astype(np.float32), heart)
     with pytest.raises(ValueError, match="heart_positions: expected a C-contiguous float64"):
         dent.imprint(lungs, heart[:, :2].copy())
-    with pytest.raises(ValueError, match=r"lung_positions: expected more than \d+ rows"):
+    with pytest.raises(ValueError, match=r"pressing: expected more than \d+ rows"):
         dent.imprint(lungs[:3].copy(), heart)
     with pytest.raises(ValueError, match=r"heart_positions: expected \d+ rows"):
         dent.imprint(lungs, heart[:-1].copy())
+
+
+
+def test_rows_left_out_are_not_tested_and_are_walked_afresh_when_brought_back():
+    heart, faces = _heart()
+    rng = np.random.default_rng(9)
+    chosen = rng.choice(len(faces), 60, replace=False)
+    points = _over_faces(heart, faces, chosen, np.full(len(chosen), 0.003))
+    give = np.ones(len(heart))
+    dent = HeartDent.build(points, np.arange(len(chosen)), heart, faces, give, reach_m=0.02)
+    assert dent.imprint(points, heart) is heart
+    # The heart swells past the points while the last 30 are left out, then holds still: only a fresh walk
+    # of those finds them inside, for neither they nor the heart move between the last two calls.
+    swollen = np.ascontiguousarray(heart * 1.1)
+    dent.imprint(points, swollen, below=30)
+    first, first_short = _imprint_twin(points[:30], swollen, faces, give)
+    assert dent.last_pressing == first_short > 0
+    sunk = dent.imprint(points, swollen)
+    expected, short = _imprint_twin(points, swollen, faces, give)
+    assert dent.last_pressing == short > first_short
+    np.testing.assert_allclose(sunk, expected, rtol=0, atol=1e-12)

@@ -12,7 +12,7 @@ from anatomy import kinematics
 from anatomy import thorax as thorax_module
 from anatomy.cage import fit_rigid
 from anatomy.geometry import build_geometry
-from anatomy.geometry.meshing import signed_volume
+from anatomy.geometry.meshing import signed_volume, surface_samples
 from anatomy.geometry.spatial import TriangleIndex, winding_numbers
 from anatomy.rotations import rotation_vector
 from anatomy.soft import Combined
@@ -377,6 +377,58 @@ def test_the_heart_rides_the_diaphragm_and_neither_it_nor_the_lungs_enter_it(tho
     for organ_id in ("lung_L", "lung_R"):
         depth = _deepest_inside_mm(now, heart.faces, thorax.positions(organ_id))
         assert depth <= allowed, f"{organ_id} is {depth:.1f} mm inside the heart at f={fraction}"
+    thorax.set_pattern("quiet")
+
+
+@pytest.mark.parametrize("style", thorax_module.FIT_STYLES, ids=lambda style: str(style or "upright"))
+def test_at_residual_volume_the_heart_takes_the_chest_wall_s_and_the_bronchi_s_imprint(thorax, style):
+    # The domes lift the heart as the wall sinks; carried alone, it went 13.8 mm into the left third costal
+    # cartilage, 13.7 mm into the intercostal sheets beside it, 8 mm into the sternum and 9.3 mm into the
+    # bronchi (their vertices that deep inside it), and its front 5.4 mm into the sternum's body.
+    thorax.set_pattern("quiet", **style)
+    thorax.set_inspiration(-thorax.pattern.volumes.erv_ml / thorax.pattern.volumes.ic_ml)
+    heart = thorax.organs["heart"]
+    now = thorax.positions("heart")
+    near = TriangleIndex(heart.vertices, heart.faces, cell=0.01)
+    deepest = {}
+    for organ_id, organ in thorax.organs.items():
+        if organ.group not in thorax_module.HEART_OBSTACLE_GROUPS:
+            continue
+        rows = np.flatnonzero(near.closest_far(organ.vertices, thorax_module.HEART_DENT_REACH_M)[2] >= 0)
+        if len(rows):
+            deepest[organ_id] = _deepest_inside_mm(now, heart.faces, thorax.positions(organ_id)[rows])
+    worst = max(deepest, key=deepest.get)
+    assert deepest[worst] <= 5.0, f"{worst}'s vertices are {deepest[worst]:.1f} mm inside the heart"
+    assert not len(inverted_faces(heart.vertices, now, heart.faces))
+    for organ_id in ("sternum_body", "sternum_manubrium", "cartilage_L03", "cartilage_R02"):
+        depth = _deepest_inside_mm(thorax.positions(organ_id), thorax.organs[organ_id].faces, now)
+        assert depth <= 3.5, f"the heart is {depth:.1f} mm inside {organ_id}"
+    thorax.set_pattern("quiet")
+
+
+@pytest.mark.parametrize("style", thorax_module.FIT_STYLES, ids=lambda style: str(style or "upright"))
+def test_from_frc_up_the_chest_wall_and_the_bronchi_stay_out_of_the_heart_untracked(thorax, style):
+    # At FRC and above the thorax leaves the wall out of the heart's imprint (it costs 1.7 ms a frame), unless
+    # a paralysed dome rises; that holds only while the sinking heart keeps clear of it. Tracked, the wall
+    # may stay a fraction of a millimetre in where the heart's held underside gives little (0.24 mm of the
+    # trachea at TLC with the left dome paralysed).
+    heart = thorax.organs["heart"]
+    near = TriangleIndex(heart.vertices, heart.faces, cell=0.01)
+    thorax.set_pattern("quiet", **style)
+    for fraction in (0.0, 1.0):
+        thorax.set_inspiration(fraction)
+        now = thorax.positions("heart")
+        for organ_id, organ in thorax.organs.items():
+            if organ.group not in thorax_module.HEART_OBSTACLE_GROUPS:
+                continue
+            rest, points = organ.vertices, thorax.positions(organ_id)
+            if organ_id in thorax.rigid_ids:
+                pose = fit_rigid(rest, points)
+                rest = surface_samples(rest, organ.faces, thorax_module.HEART_OBSTACLE_SPACING_M)
+                points = pose.apply(rest)
+            points = points[near.closest_far(rest, thorax_module.HEART_DENT_REACH_M)[2] >= 0]
+            depth = _deepest_inside_mm(now, heart.faces, points) if len(points) else 0.0
+            assert depth <= 0.5, f"at f={fraction} {organ_id} is {depth:.2f} mm inside the heart"
     thorax.set_pattern("quiet")
 
 

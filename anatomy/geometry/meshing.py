@@ -21,6 +21,7 @@ __all__ = [
     "triangle_angles_deg",
     "edges_of",
     "vertex_neighbours",
+    "surface_samples",
     "sweep_tube",
     "grid_faces",
     "merge",
@@ -133,6 +134,29 @@ def vertex_neighbours(n_vertices: int, faces: np.ndarray) -> tuple[np.ndarray, n
     offsets = np.zeros(n_vertices + 1, dtype=np.int64)
     np.add.at(offsets, both[:, 0] + 1, 1)
     return np.cumsum(offsets), both[:, 1].copy()
+
+
+def surface_samples(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> np.ndarray:
+    """Points covering the surface no sparser than ``spacing``: the vertices, then, on every triangle whose
+    longest edge is over ``spacing``, a barycentric grid of n = ceil(longest / spacing) steps a side
+    (without its corners; points on an edge shared by two such triangles come twice)."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    if not spacing > 0:
+        raise ValueError(f"spacing: expected a distance > 0, got {spacing!r}")
+    corners = vertices[faces]
+    longest = np.max(np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2), axis=1)
+    steps = np.ceil(longest / spacing).astype(np.int64)
+    samples = [vertices]
+    for n in np.unique(steps[steps > 1]):
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        # Within the triangle, less its three corners ((0, 0), (n, 0) and (0, n)).
+        keep = (i + j <= n) & ~((i == n) | (j == n) | ((i == 0) & (j == 0)))
+        u, v = i[keep] / n, j[keep] / n
+        weights = np.column_stack([1.0 - u - v, u, v])
+        chosen = corners[steps == n]
+        samples.append(np.einsum("pk,fkd->fpd", weights, chosen).reshape(-1, 3))
+    return np.ascontiguousarray(np.vstack(samples))
 
 
 # ----------------------------------------------------------------------------- construction
