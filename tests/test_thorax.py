@@ -12,7 +12,7 @@ from anatomy import kinematics
 from anatomy import thorax as thorax_module
 from anatomy.cage import fit_rigid
 from anatomy.geometry import build_geometry
-from anatomy.geometry.meshing import signed_volume, surface_samples
+from anatomy.geometry.meshing import signed_volume
 from anatomy.geometry.spatial import TriangleIndex, winding_numbers
 from anatomy.rotations import rotation_vector
 from anatomy.soft import Combined
@@ -380,6 +380,28 @@ def test_the_heart_rides_the_diaphragm_and_neither_it_nor_the_lungs_enter_it(tho
     thorax.set_pattern("quiet")
 
 
+#: Where the rising heart meets the chest wall with no lung between.
+HEART_FRONT_NEIGHBOURS = ("sternum_body", "sternum_manubrium", "cartilage_L03", "cartilage_R02")
+
+
+def _wall_and_heart_overlap_mm(thorax: Thorax) -> tuple[dict[str, float], dict[str, float]]:
+    """How deep the vertices of the chest wall and the airway near the heart lie inside it, and how deep
+    the heart lies inside each of ``HEART_FRONT_NEIGHBOURS``, mm, per organ."""
+    heart = thorax.organs["heart"]
+    now = thorax.positions("heart")
+    near = TriangleIndex(heart.vertices, heart.faces, cell=0.01)
+    wall_in_heart = {}
+    for organ_id, organ in thorax.organs.items():
+        if organ.group not in thorax_module.HEART_OBSTACLE_GROUPS:
+            continue
+        rows = np.flatnonzero(near.closest_far(organ.vertices, thorax_module.HEART_DENT_REACH_M)[2] >= 0)
+        if len(rows):
+            wall_in_heart[organ_id] = _deepest_inside_mm(now, heart.faces, thorax.positions(organ_id)[rows])
+    heart_in_wall = {organ_id: _deepest_inside_mm(thorax.positions(organ_id), thorax.organs[organ_id].faces, now)
+                     for organ_id in HEART_FRONT_NEIGHBOURS}
+    return wall_in_heart, heart_in_wall
+
+
 @pytest.mark.parametrize("style", thorax_module.FIT_STYLES, ids=lambda style: str(style or "upright"))
 def test_at_residual_volume_the_heart_takes_the_chest_wall_s_and_the_bronchi_s_imprint(thorax, style):
     # The domes lift the heart as the wall sinks; carried alone, it went 13.8 mm into the left third costal
@@ -388,20 +410,11 @@ def test_at_residual_volume_the_heart_takes_the_chest_wall_s_and_the_bronchi_s_i
     thorax.set_pattern("quiet", **style)
     thorax.set_inspiration(-thorax.pattern.volumes.erv_ml / thorax.pattern.volumes.ic_ml)
     heart = thorax.organs["heart"]
-    now = thorax.positions("heart")
-    near = TriangleIndex(heart.vertices, heart.faces, cell=0.01)
-    deepest = {}
-    for organ_id, organ in thorax.organs.items():
-        if organ.group not in thorax_module.HEART_OBSTACLE_GROUPS:
-            continue
-        rows = np.flatnonzero(near.closest_far(organ.vertices, thorax_module.HEART_DENT_REACH_M)[2] >= 0)
-        if len(rows):
-            deepest[organ_id] = _deepest_inside_mm(now, heart.faces, thorax.positions(organ_id)[rows])
-    worst = max(deepest, key=deepest.get)
-    assert deepest[worst] <= 5.0, f"{worst}'s vertices are {deepest[worst]:.1f} mm inside the heart"
-    assert not len(inverted_faces(heart.vertices, now, heart.faces))
-    for organ_id in ("sternum_body", "sternum_manubrium", "cartilage_L03", "cartilage_R02"):
-        depth = _deepest_inside_mm(thorax.positions(organ_id), thorax.organs[organ_id].faces, now)
+    assert not len(inverted_faces(heart.vertices, thorax.positions("heart"), heart.faces))
+    wall_in_heart, heart_in_wall = _wall_and_heart_overlap_mm(thorax)
+    for organ_id, depth in wall_in_heart.items():
+        assert depth <= 5.0, f"{organ_id}'s vertices are {depth:.1f} mm inside the heart"
+    for organ_id, depth in heart_in_wall.items():
         assert depth <= 3.5, f"the heart is {depth:.1f} mm inside {organ_id}"
     thorax.set_pattern("quiet")
 
@@ -412,23 +425,14 @@ def test_from_frc_up_the_chest_wall_and_the_bronchi_stay_out_of_the_heart_untrac
     # a paralysed dome rises; that holds only while the sinking heart keeps clear of it. Tracked, the wall
     # may stay a fraction of a millimetre in where the heart's held underside gives little (0.24 mm of the
     # trachea at TLC with the left dome paralysed).
-    heart = thorax.organs["heart"]
-    near = TriangleIndex(heart.vertices, heart.faces, cell=0.01)
     thorax.set_pattern("quiet", **style)
     for fraction in (0.0, 1.0):
         thorax.set_inspiration(fraction)
-        now = thorax.positions("heart")
-        for organ_id, organ in thorax.organs.items():
-            if organ.group not in thorax_module.HEART_OBSTACLE_GROUPS:
-                continue
-            rest, points = organ.vertices, thorax.positions(organ_id)
-            if organ_id in thorax.rigid_ids:
-                pose = fit_rigid(rest, points)
-                rest = surface_samples(rest, organ.faces, thorax_module.HEART_OBSTACLE_SPACING_M)
-                points = pose.apply(rest)
-            points = points[near.closest_far(rest, thorax_module.HEART_DENT_REACH_M)[2] >= 0]
-            depth = _deepest_inside_mm(now, heart.faces, points) if len(points) else 0.0
-            assert depth <= 0.5, f"at f={fraction} {organ_id} is {depth:.2f} mm inside the heart"
+        wall_in_heart, heart_in_wall = _wall_and_heart_overlap_mm(thorax)
+        for organ_id, depth in wall_in_heart.items():
+            assert depth <= 0.5, f"at f={fraction} {organ_id}'s vertices are {depth:.2f} mm inside the heart"
+        for organ_id, depth in heart_in_wall.items():
+            assert depth <= 0.5, f"at f={fraction} the heart is {depth:.2f} mm inside {organ_id}"
     thorax.set_pattern("quiet")
 
 
