@@ -163,6 +163,8 @@ class HeartDent:
                 raise ValueError(f"{name}: expected {rows} rows, got {len(array)}")
         if len(self.rows) and len(pressing) <= self.rows[-1]:
             raise ValueError(f"pressing: expected more than {self.rows[-1]} rows, got {len(pressing)}")
+        if below is not None and not (isinstance(below, (int, np.integer)) and 0 <= below <= len(pressing)):
+            raise ValueError(f"below: expected None or a row id in 0..{len(pressing)}, got {below!r}")
         used = len(self.rows) if below is None else int(np.searchsorted(self.rows, below))
         # Rows left out for a while were not tracked meanwhile: their slack says nothing now.
         self.slack[self._rows_used:used] = 0.0

@@ -161,6 +161,9 @@ def test_bad_input_is_refused_by_name():
         dent.imprint(lungs[:3].copy(), heart)
     with pytest.raises(ValueError, match=r"heart_positions: expected \d+ rows"):
         dent.imprint(lungs, heart[:-1].copy())
+    for below in (-1, len(lungs) + 1, 2.5):
+        with pytest.raises(ValueError, match=rf"below: expected None or a row id in 0\.\.{len(lungs)}, got"):
+            dent.imprint(lungs, heart, below)
 
 
 
