@@ -165,7 +165,8 @@ def _closest_query_outward(points, tri, lo, cell, dims, offsets, items, max_dist
             home[axis] = int(np.floor((points[p, axis] - lo[axis]) / cell))
         if p > 0 and best_face[p - 1] >= 0:
             # Points given in surface order mostly share their nearest triangle with the one before, and
-            # its distance bounds the search from the start.
+            # its distance bounds the search from the start. (This repeats _nearest_in_cell's test of one
+            # triangle: sharing a helper between the two made the kernel three times slower.)
             t = best_face[p - 1]
             qx, qy, qz = _closest_on_triangle(
                 px, py, pz,
@@ -191,17 +192,18 @@ def _closest_query_outward(points, tri, lo, cell, dims, offsets, items, max_dist
                 for j in range(max(home[1] - r, 0), min(home[1] + r, dims[1] - 1) + 1):
                     gy = _gap_to_cell(py, lo[1], cell, j)
                     edge_j = edge_i or abs(j - home[1]) == r
+                    # Inside the ring's faces along i and j, only its two ends along k (r > 0 there).
                     k_step = 1 if edge_j else 2 * r
                     k = home[2] - r
                     while k <= home[2] + r:
-                        if 0 <= k < dims[2] and (edge_j or abs(k - home[2]) == r or r == 0):
+                        if 0 <= k < dims[2]:
                             gz = _gap_to_cell(pz, lo[2], cell, k)
                             gap2 = gx * gx + gy * gy + gz * gz
                             if gap2 <= limit and gap2 < best_d2[p]:
                                 c = (i * dims[1] + j) * dims[2] + k
                                 _nearest_in_cell(p, px, py, pz, c, tri, offsets, items, limit, best_d2,
                                                  best_point, best_face)
-                        k += max(k_step, 1)
+                        k += k_step
     return np.sqrt(best_d2), best_point, best_face
 
 
