@@ -24,13 +24,14 @@ def _as_numeric_array(name: str, value) -> np.ndarray:
     return array
 
 
-def as_points(name: str, value, count: int | None = None) -> np.ndarray:
-    """A finite (count, 3) float64 C-contiguous copy of ``value``."""
+def as_points(name: str, value, count: int | None = None, copy: bool = True) -> np.ndarray:
+    """A finite (count, 3) float64 C-contiguous copy of ``value`` (with ``copy=False``, ``value`` itself
+    when it already is one: for a caller that copies it next anyway)."""
     array = _as_numeric_array(name, value)
     expected = "(N, 3)" if count is None else f"({count}, 3)"
     if array.ndim != 2 or array.shape[1] != 3 or (count is not None and array.shape[0] != count):
         raise ValueError(f"{name} must have shape {expected}, got {array.shape}")
-    array = np.array(array, dtype=np.float64, order="C", copy=True)
+    array = np.array(array, dtype=np.float64, order="C") if copy else np.asarray(array, np.float64, order="C")
     if not np.isfinite(array).all():
         bad = int(np.argwhere(~np.isfinite(array))[0, 0])
         raise ValueError(f"{name} must be finite; row {bad} is {array[bad].tolist()}")
@@ -61,12 +62,21 @@ def as_unique_indices(name: str, value, count: int) -> np.ndarray:
     """Like :func:`as_index_array`, and every index may appear once."""
     array = as_index_array(name, value, count)
     # Strictly increasing indices (the usual sponsor list) cannot repeat: a linear check spares the sort.
-    if array.size > 1 and not (array[1:] > array[:-1]).all():
+    # Others are marked off once each (a quarter of the sort's time for 1,000 of 5,500); the sort only
+    # names a repeat.
+    if array.size > 1 and not (array[1:] > array[:-1]).all() and _marks(array, count) != array.size:
         values, counts = np.unique(array, return_counts=True)
         if (counts > 1).any():
             raise ValueError(f"{name} must not repeat an index; {int(values[counts > 1][0])} appears "
                              f"{int(counts[counts > 1][0])} times")
     return array
+
+
+def _marks(indices: np.ndarray, count: int) -> int:
+    """How many distinct values ``indices`` (all in 0..count-1) holds."""
+    seen = np.zeros(count, dtype=np.bool_)
+    seen[indices] = True
+    return int(np.count_nonzero(seen))
 
 
 def as_index_pairs(name: str, value, count: int, width: int) -> np.ndarray:

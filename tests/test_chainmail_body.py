@@ -254,6 +254,16 @@ def test_displacements_ride_on_a_moving_base():
     np.testing.assert_allclose(body.positions, moved_base + dent)
 
 
+def test_the_body_keeps_its_own_copy_of_a_base_the_caller_changes_later():
+    body = chain()
+    base = body.rest + [0, 0, 1.0]
+    body.deform([5], base[[5]], base=base)
+    before = body.base
+    base += 7.0
+    assert np.array_equal(body.base, before)
+    assert np.array_equal(body.positions, before)
+
+
 def test_seed_baseline_leaves_violations_where_exact_leaves_none():
     exact, seed = sphere(3), sphere(3)
     rng = np.random.default_rng(1)
@@ -392,6 +402,7 @@ def test_from_edges_rejects_self_links_and_bad_shapes():
         ([0, 7], [[0, 0, 0], [1, 1, 1]], ValueError, "indices holds index 7, outside 0..5"),
         ([-1], [[0, 0, 0]], ValueError, "indices holds index -1, outside 0..5"),
         ([2, 2], [[0, 0, 0], [1, 1, 1]], ValueError, "indices must not repeat an index; 2 appears 2 times"),
+        ([3, 1, 3], [[0, 0, 0]] * 3, ValueError, "indices must not repeat an index; 3 appears 2 times"),
         ([1], [[0, np.nan, 0]], ValueError, "targets must be finite; row 0"),
         ([1], [[0, np.inf, 0]], ValueError, "targets must be finite; row 0"),
         ([1, 2], [[0, 0, 0]], ValueError, r"targets must have shape \(2, 3\), got \(1, 3\)"),
