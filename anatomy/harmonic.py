@@ -34,6 +34,7 @@ from scipy.sparse.linalg import splu
 
 from .cage import RigidPose
 from .geometry.meshing import edges_of
+from .rows import put_rows, take_rows
 
 __all__ = ["HarmonicBlend", "LinearMap", "RigidGroupBlend", "harmonic_solve"]
 
@@ -178,7 +179,7 @@ class HarmonicBlend:
         """(n_free, 3) motion of the free vertices given the sponsors' motion (k, 3)."""
         out = np.zeros((n_free, 3))
         for rows, bordering, weights in zip(self.free_rows, self.sponsor_rows, self.weights):
-            out[rows] = weights(sponsor_motion[bordering])
+            put_rows(out, rows, weights(take_rows(sponsor_motion, bordering)))
         return out
 
 

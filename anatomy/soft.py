@@ -25,6 +25,7 @@ from .harmonic import HarmonicBlend, RigidGroupBlend
 from .organ import Organ
 from .pleural_slide import PleuralSlide
 from .rigid_rows import RigidRows
+from .rows import put_rows, take_rows
 
 __all__ = [
     "DEFAULT_MATERIALS",
@@ -182,7 +183,7 @@ class VertexFollower:
         self.offset = points - carrier_rest[self.nearest]
 
     def follow(self, carrier_positions: np.ndarray) -> np.ndarray:
-        return carrier_positions[self.nearest] + self.offset
+        return take_rows(carrier_positions, self.nearest) + self.offset
 
 
 def _relax(body: Body, base=None, pressed: bool = False) -> None:
@@ -225,24 +226,27 @@ class CartilageCoupler:
         carrier_of_sponsor = np.array(carriers)[order]
         self.carrier_rows = [(str(c), np.flatnonzero(carrier_of_sponsor == c)) for c in np.unique(carrier_of_sponsor)]
         # The ends ride rigidly on their bones: posed in one pass, in sponsor order.
-        self._ends = RigidRows.of([(carrier, self.mesh.vertices[self.sponsors[rows]])
+        by_carrier = RigidRows.of([(carrier, self.mesh.vertices[self.sponsors[rows]])
                                    for carrier, rows in self.carrier_rows])
-        self._end_order = np.argsort(np.concatenate([rows for _, rows in self.carrier_rows]), kind="stable")
+        in_sponsor_order = np.argsort(np.concatenate([rows for _, rows in self.carrier_rows]), kind="stable")
+        self._ends = RigidRows(by_carrier.carriers, by_carrier.group[in_sponsor_order],
+                               np.ascontiguousarray(by_carrier.points[in_sponsor_order]))
         # The breathing carrier: the harmonic field of the rib and sternal ends' motion (each end rigid with
         # its bone), across the struts too, so a cartilage bends evenly between its ends; ChainMail measures
         # from it, as it does for the diaphragm and the lungs.
         self.free = np.setdiff1d(np.arange(len(self.mesh.vertices)), self.sponsors)
+        self._rest_free = self.mesh.vertices[self.free]
         self.blend = RigidGroupBlend.solve(self.mesh.vertices, self.mesh.faces, self.free,
                                            [self.sponsors[rows] for _, rows in self.carrier_rows],
                                            np.zeros(0, dtype=np.int64), struts)
         self.last_result = None
 
     def step(self, poses: Mapping[str, RigidPose]) -> None:
-        rest = self.mesh.vertices
-        targets = self._ends.pose(poses)[self._end_order]
-        base = rest.copy()
-        base[self.free] += self.blend.motion([poses[carrier] for carrier, _ in self.carrier_rows], np.zeros((0, 3)))
-        base[self.sponsors] = targets
+        targets = self._ends.pose(poses)
+        base = np.empty_like(self.mesh.vertices)
+        motion = self.blend.motion([poses[carrier] for carrier, _ in self.carrier_rows], np.zeros((0, 3)))
+        put_rows(base, self.free, self._rest_free + motion)
+        put_rows(base, self.sponsors, targets)
         self.last_result = self.body.deform(self.sponsors, targets, base=base)
         _relax(self.body, base)
 
@@ -306,10 +310,11 @@ class SheetSkins:
 
     def positions(self, poses: Mapping[str, RigidPose], deformable: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         edge = np.empty_like(self.rest_edge)
-        edge[self.rigid_rows] = self.on_bones.pose(poses)
+        put_rows(edge, self.rigid_rows, self.on_bones.pose(poses))
         if self.cartilage_ids:
             stacked = np.vstack([deformable[c] for c in self.cartilage_ids])
-            edge[self.bending_rows] = stacked[self.cartilage_nearest] + self.cartilage_offset
+            on_cartilage = take_rows(stacked, self.cartilage_nearest) + self.cartilage_offset
+            put_rows(edge, self.bending_rows, on_cartilage)
         every = self.skin @ edge
         return {organ_id: every[self.offsets[k]:self.offsets[k + 1]] for k, organ_id in enumerate(self.ids)}
 
@@ -377,6 +382,8 @@ class DiaphragmCoupler:
         self.rigid_carriers = [carrier for carrier, _ in rigid]
         self.loose = np.concatenate(loose) if loose else np.zeros(0, dtype=np.int64)
         self.free = np.setdiff1d(np.arange(len(organ.vertices)), self.sponsors)
+        self._rest_free = organ.vertices[self.free]
+        self._rest_tendon = organ.vertices[tendon]
         self.blend = RigidGroupBlend.solve(organ.vertices, organ.faces, self.free,
                                            [tendon] + [indices for _, indices in rigid], self.loose)
         self.apex = {"left": np.asarray(organ.landmarks["dome_left_apex"], dtype=float),
@@ -455,18 +462,19 @@ class DiaphragmCoupler:
         rest = self.organ.vertices
         bone_poses = {carrier: poses.get(carrier, IDENTITY) for carrier in self.rigid_carriers}
         targets = np.empty((len(self.sponsors), 3))
-        targets[:len(self.tendon)] = tendon.apply(rest[self.tendon])
-        targets[self._on_bone_rows] = self._on_bones.pose(bone_poses)
+        targets[:len(self.tendon)] = tendon.apply(self._rest_tendon)
+        put_rows(targets, self._on_bone_rows, self._on_bones.pose(bone_poses))
         loose_motion = []
         for (carrier, indices, follower), rows in zip(self.groups, self._group_rows):
             if follower is not None:
-                targets[rows] = follower.follow(deformable[carrier])
-                loose_motion.append(targets[rows] - rest[indices])
+                followed = follower.follow(deformable[carrier])
+                put_rows(targets, rows, followed)
+                loose_motion.append(followed - take_rows(rest, indices))
         group_poses = [tendon] + [bone_poses[carrier] for carrier in self.rigid_carriers]
-        base = rest.copy()
-        base[self.free] += self.blend.motion(group_poses, np.vstack(loose_motion) if loose_motion else
-                                             np.zeros((0, 3)))
-        base[self.sponsors] = targets
+        base = np.empty_like(rest)
+        motion = self.blend.motion(group_poses, np.vstack(loose_motion) if loose_motion else np.zeros((0, 3)))
+        put_rows(base, self.free, self._rest_free + motion)
+        put_rows(base, self.sponsors, targets)
         if self.fold_guard is not None:
             self.fold_guard.mend(base)
         self.base = base
@@ -570,6 +578,7 @@ class LungCoupler:
         # depends on the path taken to it and the relaxation pulls any dent back toward it.
         free = np.setdiff1d(np.arange(len(rest)), self.sponsors)
         self.free = free
+        self._rest_free, self._rest_sponsors = rest[free], rest[self.sponsors]
         self.blend = HarmonicBlend.solve(rest, self.mesh.faces, free, self.sponsors,
                                         [self.mesh.slice(i) for i in self.mesh.ids], self.VERTICAL_GAIN)
         self.base = rest
@@ -597,18 +606,17 @@ class LungCoupler:
     def targets(self, wall_positions: np.ndarray, floor_positions: np.ndarray) -> np.ndarray:
         """Every sponsor's place (in ``sponsors`` order), the gliding band slid up its paths."""
         pose = self.mesh.vertices.copy()
-        pose[self.costal] = self.costal_binding.follow(wall_positions)
-        pose[self.on_floor] = self.floor_binding.follow(floor_positions)
+        put_rows(pose, self.costal, self.costal_binding.follow(wall_positions))
+        put_rows(pose, self.on_floor, self.floor_binding.follow(floor_positions))
         self.last_glide = self.glide.place(pose, self.mesh.vertices, wall_positions)
-        return pose[self.sponsors]
+        return take_rows(pose, self.sponsors)
 
     def step(self, wall_positions: np.ndarray, floor_positions: np.ndarray, presses=()) -> None:
-        rest = self.mesh.vertices
         targets = self.targets(wall_positions, floor_positions)
-        motion = targets - rest[self.sponsors]
-        base = rest.copy()
-        base[self.sponsors] = targets
-        base[self.free] += self.blend.motion(motion, len(self.free))
+        base = np.empty_like(self.mesh.vertices)
+        put_rows(base, self.sponsors, targets)
+        motion = self.blend.motion(targets - self._rest_sponsors, len(self.free))
+        put_rows(base, self.free, self._rest_free + motion)
         if self.fold_guard is not None:
             self.fold_guard.mend(base)
             if self.fold_guard.last_mended:

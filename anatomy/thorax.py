@@ -51,6 +51,7 @@ from .measure import enclosed_volume
 from .organ import Organ
 from .rigid_rows import RigidRows
 from .rotations import rotation_matrix_from_vector, rotation_vector
+from .rows import put_rows
 from .soft import (
     DEFAULT_MATERIALS,
     CartilageCoupler,
@@ -539,7 +540,7 @@ class Thorax:
             self.heart_fold_guard.mend(deformable["heart"])
         # One buffer, rewritten in the same rows every frame; the rows no binding reads stay NaN.
         wall = self._wall_positions
-        wall[self._wall_bone_rows] = self._wall_bones.pose(poses)
+        put_rows(wall, self._wall_bone_rows, self._wall_bones.pose(poses))
         for organ_id, (rows, local) in self._wall_soft_rows.items():
             wall[rows] = deformable[organ_id][local]
         floor = np.vstack([deformable["diaphragm"], deformable["heart"]])
