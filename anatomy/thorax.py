@@ -309,8 +309,10 @@ class Thorax:
                 break
             flips += new
             self._use_lung_faces(faces)
-        if len(best[1]) != len(flips):
-            self._use_lung_faces(triangulation_fit.apply_flips(original, best[1]))
+        # Rebuilt even when the last round was the best: the probes left their walk starts in the heart's
+        # imprint tracker, and a thorax built from the cached fit, which has none, then breathed differently
+        # (two heart vertices 0.18 mm apart after a sigh with the left side paralysed).
+        self._use_lung_faces(triangulation_fit.apply_flips(original, best[1]))
         return best[1], best[2]
 
     def _probe_poses(self, report: Progress, round_: int) -> dict[str, np.ndarray]:
