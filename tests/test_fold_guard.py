@@ -117,8 +117,11 @@ def test_faces_watched_for_one_mend_are_mended_then_and_only_then():
     again = pose.copy()
     guard.mend(again)
     assert guard.last_mended == 0 and (again == pose).all()
-    with pytest.raises(ValueError, match=r"also: face ids must lie in 0\.\.1279"):
-        guard.mend(pose.copy(), also=np.array([len(faces)]))
+    for bad in ([len(faces)], [3, -1]):
+        untouched = pose.copy()
+        with pytest.raises(ValueError, match=r"also: face ids must lie in 0\.\.1279"):
+            guard.mend(untouched, also=np.array(bad))
+        assert (untouched == pose).all()
 
 
 def test_the_watch_list_is_the_faces_near_turning_and_rings_around_them():
