@@ -30,7 +30,7 @@ def put_rows(out: np.ndarray, indices: np.ndarray, values: np.ndarray) -> np.nda
         raise ValueError(f"out: expected a C-contiguous (N, 3) float64 array, got "
                          f"{getattr(out, 'dtype', type(out).__name__)} {np.shape(out)}")
     indices = np.asarray(indices)
-    # dtype.kind, not np.issubdtype: this runs some 70 times a frame, and issubdtype costs a microsecond.
+    # dtype.kind, not np.issubdtype: this runs some 25 times a frame, and issubdtype costs a microsecond.
     if indices.ndim != 1 or (indices.size and indices.dtype.kind not in "iu"):
         raise ValueError(f"indices: expected (K,) integers, got shape {indices.shape} of {indices.dtype}")
     values = np.asarray(values, dtype=np.float64)
