@@ -42,7 +42,7 @@ from .binding import CarrierSpace
 from .cage import IDENTITY, RibCage, RigidPose
 from .containment import OrganGuard
 from .fold_guard import ROTATION_TOLERANCE, SETTLING_ROTATION_TOLERANCE, FoldGuard, watched_faces
-from .geometry.meshing import surface_samples
+from .geometry.meshing import longest_edges, surface_samples
 from .geometry.spatial import TriangleIndex
 from .heart_dent import SEARCH_CELL_M, HeartDent
 from .heart_motion import HeartCarrier
@@ -263,8 +263,7 @@ class Thorax:
                 continue
             # A triangle with a point within reach has a corner within reach and an edge of it.
             faces = np.asarray(organ.faces, dtype=np.int64)
-            corners = organ.vertices[faces]
-            longest = float(np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max())
+            longest = float(longest_edges(organ.vertices, faces).max())
             found = index.closest_far(organ.vertices, HEART_DENT_REACH_M + longest)[2] >= 0
             faces = faces[found[faces].any(axis=1)]
             if not len(faces):

@@ -166,7 +166,6 @@ def test_bad_input_is_refused_by_name():
             dent.imprint(lungs, heart, below)
 
 
-
 def test_rows_left_out_are_not_tested_and_are_walked_afresh_when_brought_back():
     heart, faces = _heart()
     rng = np.random.default_rng(9)

@@ -21,6 +21,7 @@ __all__ = [
     "triangle_angles_deg",
     "edges_of",
     "vertex_neighbours",
+    "longest_edges",
     "surface_samples",
     "sweep_tube",
     "grid_faces",
@@ -136,6 +137,12 @@ def vertex_neighbours(n_vertices: int, faces: np.ndarray) -> tuple[np.ndarray, n
     return np.cumsum(offsets), both[:, 1].copy()
 
 
+def longest_edges(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) each triangle's longest edge."""
+    corners = np.asarray(vertices, dtype=np.float64)[np.asarray(faces, dtype=np.int64)]
+    return np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1)
+
+
 def surface_samples(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> np.ndarray:
     """Points covering the surface no sparser than ``spacing``: the vertices, then, on every triangle whose
     longest edge is over ``spacing``, a barycentric grid of n = ceil(longest / spacing) steps a side
@@ -145,8 +152,7 @@ def surface_samples(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> 
     if not spacing > 0:
         raise ValueError(f"spacing: expected a distance > 0, got {spacing!r}")
     corners = vertices[faces]
-    longest = np.max(np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2), axis=1)
-    steps = np.ceil(longest / spacing).astype(np.int64)
+    steps = np.ceil(longest_edges(vertices, faces) / spacing).astype(np.int64)
     samples = [vertices]
     for n in np.unique(steps[steps > 1]):
         i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
