@@ -94,8 +94,6 @@ class FoldGuard:
     """(N,) how far mending may move each corner (infinite for a free one)."""
     neighbour_start: np.ndarray
     neighbours: np.ndarray
-    neighbour_owner: np.ndarray
-    """The corner each entry of ``neighbours`` belongs to (the CSR rows spelled out)."""
     rest_edges: np.ndarray
     rest_normals: np.ndarray
     rotations: np.ndarray
@@ -138,7 +136,7 @@ class FoldGuard:
         normals = face_normals(rest, faces)
         rotations = np.zeros((len(faces), 4))
         rotations[:, 0] = 1.0
-        return FoldGuard(faces, watch, movable, cap_m, neighbour_start, neighbours, owners, rest_edges,
+        return FoldGuard(faces, watch, movable, cap_m, neighbour_start, neighbours, rest_edges,
                          np.ascontiguousarray(normals), rotations, *incident_faces(len(rest), faces),
                          *_corners_of(faces, watch, len(rest)))
 
@@ -195,10 +193,7 @@ class FoldGuard:
         capped = np.isfinite(cap_m)
         counts = np.diff(self.neighbour_start).astype(np.float64)
         for _ in range(rounds):
-            corners = np.zeros(len(positions), dtype=bool)
-            corners[self.faces[bad].ravel()] = True
-            for _ in range(rings):
-                corners[self.neighbours[corners[self.neighbour_owner]]] = True
+            corners = _ringed(self.faces[bad].ravel(), self.neighbour_start, self.neighbours, rings, len(positions))
             moving = np.flatnonzero(corners & self.movable)
             if not len(moving):
                 break
@@ -212,12 +207,31 @@ class FoldGuard:
             positions[held] = start[held] + offset * (cap_m[held] / distance)[:, None]
             # Faces beyond the watch list may turn as their corners move, so they are tested too.
             near = self.incident[_rows_of(self.incident_start, moving)]
-            bad = self.turned(positions, _distinct(np.concatenate([watch, near]), len(self.faces)), MEND_COS)
+            bad = self._retested(positions, _distinct(np.concatenate([watch, near]), len(self.faces)), moving, bad)
             if len(bad) < fewest:
                 best, fewest = positions.copy(), len(bad)
             if not len(bad):
                 break
         return best, fewest
+
+    def _retested(self, positions: np.ndarray, which: np.ndarray, moved: np.ndarray,
+                  bad: np.ndarray) -> np.ndarray:
+        """The faces among ``which`` turned over after the corners ``moved`` have, given ``bad``, those turned
+        over before among every face of ``which`` that does not touch them.
+
+        A face's test reads only its corners and their neighbours, so the rest keep their last verdict. An
+        imprint at residual volume lists some 3,700 faces for a round that moves a few dozen corners, and
+        testing them all again took about 0.45 ms a round, each frame of a forced expiration's end."""
+        touched = np.zeros(len(positions), dtype=np.bool_)
+        touched[moved] = True
+        touched[self.neighbours[_rows_of(self.neighbour_start, moved)]] = True
+        reached = np.zeros(len(self.faces), dtype=np.bool_)
+        reached[self.incident[_rows_of(self.incident_start, np.flatnonzero(touched))]] = True
+        listed = np.zeros(len(self.faces), dtype=np.bool_)
+        listed[which] = True
+        still = bad[listed[bad] & ~reached[bad]]
+        retest = np.flatnonzero(reached & listed)
+        return _distinct(np.concatenate([still, self.turned(positions, retest, MEND_COS)]), len(self.faces))
 
     def _checked(self, positions: np.ndarray) -> np.ndarray:
         if not (isinstance(positions, np.ndarray) and positions.dtype == np.float64
@@ -258,6 +272,34 @@ def _rows_of(start: np.ndarray, items: np.ndarray) -> np.ndarray:
     lengths = start[items + 1] - start[items]
     offsets = np.repeat(start[items] - np.cumsum(lengths) + lengths, lengths)
     return offsets + np.arange(int(lengths.sum()))
+
+
+@numba.njit(cache=True, nogil=True)
+def _ringed(seeds, start, neighbours, rings, count):
+    """(count,) bool: ``seeds`` and the vertices up to ``rings`` edges from them. Grown from the last ring
+    alone, not by testing every edge of the surface each ring: on the lungs' 38,700 edges that cost a
+    mending round about 0.2 ms, some 40 rounds a frame where a pose needs the wider smoothing."""
+    marked = np.zeros(count, dtype=np.bool_)
+    order = np.empty(count, dtype=np.int64)
+    size = 0
+    for v in seeds:
+        if not marked[v]:
+            marked[v] = True
+            order[size] = v
+            size += 1
+    begin = 0
+    for _ in range(rings):
+        end = size
+        for i in range(begin, end):
+            v = order[i]
+            for k in range(start[v], start[v + 1]):
+                u = neighbours[k]
+                if not marked[u]:
+                    marked[u] = True
+                    order[size] = u
+                    size += 1
+        begin = end
+    return marked
 
 
 @numba.njit(cache=True, nogil=True)

@@ -6,6 +6,7 @@ import trimesh
 
 from anatomy import fold_guard
 from anatomy.fold_guard import ESCALATED_CAP_FACTOR, MEND_COS, FoldGuard, watched_faces
+from anatomy.geometry.meshing import vertex_neighbours
 from anatomy.triangulation_fit import facing
 
 
@@ -168,6 +169,50 @@ def test_a_fold_the_first_smoothing_cannot_mend_is_mended_wider_within_the_large
     assert (guard.last_mended, guard.last_unmended) == (2, 0)
     assert (facing(rest, mended, faces) > MEND_COS).all()
     assert np.linalg.norm(mended - pose, axis=1).max() <= ESCALATED_CAP_FACTOR * 0.03 + 1e-12
+
+
+def test_the_ring_kernel_grows_the_rings_numpy_grows_edge_by_edge():
+    rest, faces = _sphere()
+    start, neighbours = vertex_neighbours(len(rest), faces)
+    owners = np.repeat(np.arange(len(rest)), np.diff(start))
+    rng = np.random.default_rng(5)
+    for rings in range(4):
+        seeds = faces[rng.choice(len(faces), 3, replace=False)].ravel()
+        expected = np.zeros(len(rest), dtype=bool)
+        expected[seeds] = True
+        for _ in range(rings):
+            expected[neighbours[expected[owners]]] = True
+        grown = fold_guard._ringed(seeds, start, neighbours, rings, len(rest))
+        assert grown.tolist() == expected.tolist()
+        distinct = len(np.unique(seeds))
+        assert (grown.sum() == distinct) if rings == 0 else (grown.sum() > distinct)
+
+
+def test_a_smoothing_round_tests_again_only_the_faces_its_moves_reach(monkeypatch):
+    rest, faces = _sphere()
+    pose = _dragged(rest, faces, 40)
+    # A second fold on the far side, which the round below does not reach.
+    far_vertex = int(np.argmin(rest @ rest[40]))
+    ring = _ring(faces, far_vertex)
+    pose[far_vertex] = pose[ring[0]] + 0.5 * (pose[ring[0]] - pose[ring].mean(axis=0))
+    every = np.arange(len(faces))
+    guard = _guard(rest, faces)
+    bad = guard.turned(pose, every, MEND_COS)
+    far_fold = np.flatnonzero((faces == far_vertex).any(axis=1))
+    assert np.isin(far_fold, bad).any() and np.isin(np.flatnonzero((faces == 40).any(axis=1)), bad).any()
+    # The round puts the first dragged corner back among its neighbours.
+    pose[40] = pose[_ring(faces, 40)].mean(axis=0)
+    tested = []
+    full_test = guard.turned
+    monkeypatch.setattr(guard, "turned", lambda p, which=None, min_cos=0.0: tested.append(which.copy())
+                        or full_test(p, which, min_cos))
+    verdict = guard._retested(pose, every, np.array([40]), bad)
+    assert verdict.tolist() == _guard(rest, faces).turned(pose, every, MEND_COS).tolist()
+    assert set(verdict.tolist()) == set(bad.tolist()) & set(far_fold.tolist())
+    # The faces whose test reads a moved corner: those on it or on one of its neighbours.
+    reached = np.append(_ring(faces, 40), 40)
+    assert len(tested) == 1
+    assert tested[0].tolist() == np.flatnonzero(np.isin(faces, reached).any(axis=1)).tolist()
 
 
 def test_bad_input_is_refused_by_name():
