@@ -200,6 +200,11 @@ def _find(points, rows, last_points, heart, heart_rows, last_heart, faces, incid
     its own motion plus the largest heart vertex's since the last call: that bounds the slack spent."""
     spent = _farthest_move(points, rows, last_points) + _farthest_move(heart, heart_rows, last_heart)
     count = 0
+    # The slot whose walk last measured each triangle: one measured already in that walk was no nearer
+    # than the best then, and the best only comes nearer, so it is not measured again. A step re-measured
+    # the triangles around two corners at once and most of the last step's; skipping them took this from
+    # 1.9 to 1.7 ms a frame at the end of a forced expiration, where some 1,900 rows walk.
+    measured = np.full(faces.shape[0], -1, dtype=np.int64)
     for slot in range(rows.shape[0]):
         slack[slot] -= spent
         if slack[slot] > 0.0:
@@ -217,6 +222,7 @@ def _find(points, rows, last_points, heart, heart_rows, last_heart, faces, incid
         plane = (px - heart[a, 0]) * nx + (py - heart[a, 1]) * ny + (pz - heart[a, 2]) * nz
         length2 = nx * nx + ny * ny + nz * nz
         settled = length2 > 0.0 and best_d2 - plane * plane / length2 <= 1e-12 * max(best_d2, 1e-12)
+        measured[best] = slot
         for _ in range(0 if settled else steps):
             improved = False
             here = best
@@ -224,8 +230,9 @@ def _find(points, rows, last_points, heart, heart_rows, last_heart, faces, incid
                 corner = faces[here, k]
                 for m in range(incident_start[corner], incident_start[corner + 1]):
                     f = incident[m]
-                    if f == best:
+                    if measured[f] == slot:
                         continue
+                    measured[f] = slot
                     a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
                     sx, sy, sz = _closest_on_triangle(px, py, pz, heart[a, 0], heart[a, 1], heart[a, 2],
                                                       heart[b, 0], heart[b, 1], heart[b, 2],
@@ -338,12 +345,18 @@ def _sink(carried, sunk, faces, incident_start, incident, neighbour_start, neigh
         v = region[i]
         for axis in range(3):
             sunk[v, axis] = carried[v, axis] - depth[v] * normals[i, axis]
+    # Each triangle once, though up to three of its corners sank (1.8 against 1.25 ms for this kernel at
+    # the end of a forced expiration, 3,900 vertices sunk).
+    tested = np.zeros(faces.shape[0], dtype=np.bool_)
     for i in range(size):
         v = region[i]
         if depth[v] <= 0.0:
             continue
         for m in range(incident_start[v], incident_start[v + 1]):
             f = incident[m]
+            if tested[f]:
+                continue
+            tested[f] = True
             bx, by, bz = _normal(carried, faces, f)
             ax, ay, az = _normal(sunk, faces, f)
             if bx * ax + by * ay + bz * az < turned_cos * np.sqrt((bx * bx + by * by + bz * bz)

@@ -7,7 +7,7 @@ import trimesh
 
 from anatomy.geometry.meshing import vertex_neighbours
 from anatomy.geometry.spatial import TriangleIndex, winding_numbers
-from anatomy.heart_dent import CLEARANCE_M, MAX_DENT_M, NORMAL_PASSES, SPREAD_PASSES, HeartDent
+from anatomy.heart_dent import CLEARANCE_M, MAX_DENT_M, NORMAL_PASSES, SPREAD_PASSES, TURNED_COS, HeartDent
 
 
 def _heart():
@@ -61,7 +61,12 @@ def _imprint_twin(points, heart, faces, give):
                                                                minlength=len(heart)) for k in range(3)])
         vertex_normals = np.where(inside[:, None], summed, vertex_normals)
         vertex_normals /= np.linalg.norm(vertex_normals, axis=1, keepdims=True)
-    return heart - depth[:, None] * vertex_normals, int(short.sum())
+    sunk = heart - depth[:, None] * vertex_normals
+    sunk_normals = np.cross(sunk[faces[:, 1]] - sunk[faces[:, 0]], sunk[faces[:, 2]] - sunk[faces[:, 0]])
+    alignment = np.einsum("ij,ij->i", area_normals, sunk_normals)
+    turned = (depth[faces] > 0.0).any(axis=1) & (alignment < TURNED_COS * np.sqrt(
+        np.einsum("ij,ij->i", area_normals, area_normals) * np.einsum("ij,ij->i", sunk_normals, sunk_normals)))
+    return sunk, int(short.sum()), np.flatnonzero(turned)
 
 
 def _rising(heart: np.ndarray, step: int) -> np.ndarray:
@@ -86,18 +91,21 @@ def test_every_frame_of_a_rising_heart_is_imprinted_as_the_slow_twin_imprints_it
     dent = HeartDent.build(_over_faces(heart, faces, chosen, offsets(0)), np.arange(len(chosen)), heart, faces,
                            give, reach_m=0.02)
     assert len(dent.rows) == len(chosen)
-    pressed = []
+    pressed, listed = [], []
     for step in range(12):
         # The walk starts from the triangles nearest at rest, which the lifted, tilted heart has left.
         now = _rising(heart, step + 5)
         lungs = _over_faces(now, faces, chosen, offsets(step))
         sunk = dent.imprint(lungs, now)
-        expected, short = _imprint_twin(lungs, now, faces, give)
+        expected, short, turned = _imprint_twin(lungs, now, faces, give)
         # Most frames skip the points still clear of the heart; none may skip one the heart has reached.
         assert dent.last_pressing == short, f"step {step}"
         np.testing.assert_allclose(sunk, expected, rtol=0, atol=1e-12, err_msg=f"step {step}")
+        assert dent.last_faces.tolist() == turned.tolist(), f"step {step}"
         pressed.append(short)
+        listed.append(len(turned))
     assert min(pressed) > 20 and max(pressed) > min(pressed), pressed
+    assert min(listed) > 0, listed
 
 
 def test_an_imprint_takes_the_pressing_points_out_of_the_heart_and_never_moves_the_held_part():
@@ -178,9 +186,9 @@ def test_rows_left_out_are_not_tested_and_are_walked_afresh_when_brought_back():
     # of those finds them inside, for neither they nor the heart move between the last two calls.
     swollen = np.ascontiguousarray(heart * 1.1)
     dent.imprint(points, swollen, below=30)
-    first, first_short = _imprint_twin(points[:30], swollen, faces, give)
+    first, first_short, _ = _imprint_twin(points[:30], swollen, faces, give)
     assert dent.last_pressing == first_short > 0
     sunk = dent.imprint(points, swollen)
-    expected, short = _imprint_twin(points, swollen, faces, give)
+    expected, short, _ = _imprint_twin(points, swollen, faces, give)
     assert dent.last_pressing == short > first_short
     np.testing.assert_allclose(sunk, expected, rtol=0, atol=1e-12)
