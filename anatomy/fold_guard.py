@@ -24,7 +24,7 @@ import numpy as np
 from .geometry.meshing import face_normals, vertex_neighbours
 from .triangulation_fit import facing
 
-__all__ = ["FoldGuard", "incident_faces", "watched_faces"]
+__all__ = ["FoldGuard", "grow_rings", "incident_faces", "watched_faces"]
 
 #: Faces whose normal came within this cosine of turning over in a probed pose are watched.
 WATCH_COS = 0.5
@@ -279,14 +279,23 @@ def _ringed(seeds, start, neighbours, rings, count):
     """(count,) bool: ``seeds`` and the vertices up to ``rings`` edges from them. Grown from the last ring
     alone, not by testing every edge of the surface each ring: on the lungs' 38,700 edges that cost a
     mending round about 0.2 ms, some 40 rounds a frame where a pose needs the wider smoothing."""
-    marked = np.zeros(count, dtype=np.bool_)
+    slot = np.full(count, -1, dtype=np.int64)
     order = np.empty(count, dtype=np.int64)
     size = 0
     for v in seeds:
-        if not marked[v]:
-            marked[v] = True
+        if slot[v] < 0:
+            slot[v] = size
             order[size] = v
             size += 1
+    grow_rings(order, size, rings, start, neighbours, np.ones(count, dtype=np.bool_), slot)
+    return slot >= 0
+
+
+@numba.njit(cache=True, nogil=True)
+def grow_rings(order, size, rings, start, neighbours, allowed, slot):
+    """Adds to the vertices ``order[:size]`` those up to ``rings`` edges (CSR ``start``, ``neighbours``) from
+    them through ``allowed`` ones, ring by ring, each numbered in ``slot`` (-1 for a vertex not yet taken) by
+    its place in ``order``; returns the new size."""
     begin = 0
     for _ in range(rings):
         end = size
@@ -294,12 +303,12 @@ def _ringed(seeds, start, neighbours, rings, count):
             v = order[i]
             for k in range(start[v], start[v + 1]):
                 u = neighbours[k]
-                if not marked[u]:
-                    marked[u] = True
+                if allowed[u] and slot[u] < 0:
+                    slot[u] = size
                     order[size] = u
                     size += 1
         begin = end
-    return marked
+    return size
 
 
 @numba.njit(cache=True, nogil=True)

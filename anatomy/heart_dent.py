@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from .fold_guard import incident_faces
+from .fold_guard import grow_rings, incident_faces
 from .geometry.meshing import vertex_neighbours
 from .geometry.spatial import TriangleIndex, _closest_on_triangle
 
@@ -291,18 +291,7 @@ def _sink(carried, sunk, faces, incident_start, incident, neighbour_start, neigh
             slot[v] = size
             region[size] = v
             size += 1
-    start = 0
-    for _ in range(passes):
-        end = size
-        for i in range(start, end):
-            v = region[i]
-            for m in range(neighbour_start[v], neighbour_start[v + 1]):
-                u = neighbours[m]
-                if movable[u] and slot[u] < 0:
-                    slot[u] = size
-                    region[size] = u
-                    size += 1
-        start = end
+    size = grow_rings(region, size, passes, neighbour_start, neighbours, movable, slot)
     raw = np.empty(size)
     spread = np.empty(size)
     for i in range(size):
