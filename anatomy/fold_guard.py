@@ -216,12 +216,13 @@ class FoldGuard:
 
     def _retested(self, positions: np.ndarray, which: np.ndarray, moved: np.ndarray,
                   bad: np.ndarray) -> np.ndarray:
-        """The faces among ``which`` turned over after the corners ``moved`` have, given ``bad``, those turned
-        over before among every face of ``which`` that does not touch them.
+        """The faces among ``which`` turned over now that the corners ``moved`` have moved, where ``bad`` lists
+        those turned over before.
 
-        A face's test reads only its corners and their neighbours, so the rest keep their last verdict. An
-        imprint at residual volume lists some 3,700 faces for a round that moves a few dozen corners, and
-        testing them all again took about 0.45 ms a round, each frame of a forced expiration's end."""
+        A face's test reads only its corners and their neighbours, so a face none of whose corners is a moved
+        one or a neighbour of one keeps its verdict from ``bad``. An imprint at residual volume lists some
+        3,700 faces for a round that moves a few dozen corners, and testing them all again took about 0.45 ms
+        a round, each frame of a forced expiration's end."""
         touched = np.zeros(len(positions), dtype=np.bool_)
         touched[moved] = True
         touched[self.neighbours[_rows_of(self.neighbour_start, moved)]] = True

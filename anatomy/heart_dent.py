@@ -201,9 +201,9 @@ def _find(points, rows, last_points, heart, heart_rows, last_heart, faces, incid
     spent = _farthest_move(points, rows, last_points) + _farthest_move(heart, heart_rows, last_heart)
     count = 0
     # The slot whose walk last measured each triangle: one measured already in that walk was no nearer
-    # than the best then, and the best only comes nearer, so it is not measured again. A step re-measured
-    # the triangles around two corners at once and most of the last step's; skipping them took this from
-    # 1.9 to 1.7 ms a frame at the end of a forced expiration, where some 1,900 rows walk.
+    # than the best then, and the best only comes nearer, so it is not measured again. A step measured the
+    # triangles on two of its corners twice, and most of the step before's again; skipping them took this
+    # from 1.9 to 1.7 ms a frame at the end of a forced expiration, where some 1,900 rows walk.
     measured = np.full(faces.shape[0], -1, dtype=np.int64)
     for slot in range(rows.shape[0]):
         slack[slot] -= spent
