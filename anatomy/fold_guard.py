@@ -205,19 +205,18 @@ class FoldGuard:
             over = distance > cap_m[held]
             held, offset, distance = held[over], offset[over], distance[over]
             positions[held] = start[held] + offset * (cap_m[held] / distance)[:, None]
-            # Faces beyond the watch list may turn as their corners move, so they are tested too.
-            near = self.incident[_rows_of(self.incident_start, moving)]
-            bad = self._retested(positions, _distinct(np.concatenate([watch, near]), len(self.faces)), moving, bad)
+            bad = self._retested(positions, watch, moving, bad)
             if len(bad) < fewest:
                 best, fewest = positions.copy(), len(bad)
             if not len(bad):
                 break
         return best, fewest
 
-    def _retested(self, positions: np.ndarray, which: np.ndarray, moved: np.ndarray,
+    def _retested(self, positions: np.ndarray, watch: np.ndarray, moved: np.ndarray,
                   bad: np.ndarray) -> np.ndarray:
-        """The faces among ``which`` turned over now that the corners ``moved`` have moved, where ``bad`` lists
-        those turned over before.
+        """The faces turned over now that the corners ``moved`` have moved, among ``watch`` and the faces on
+        the moved corners (beyond the watch list, those may turn as their corners move); ``bad`` lists those
+        turned over before.
 
         A face's test reads only its corners and their neighbours, so a face none of whose corners is a moved
         one or a neighbour of one keeps its verdict from ``bad``. An imprint at residual volume lists some
@@ -229,7 +228,8 @@ class FoldGuard:
         reached = np.zeros(len(self.faces), dtype=np.bool_)
         reached[self.incident[_rows_of(self.incident_start, np.flatnonzero(touched))]] = True
         listed = np.zeros(len(self.faces), dtype=np.bool_)
-        listed[which] = True
+        listed[watch] = True
+        listed[self.incident[_rows_of(self.incident_start, moved)]] = True
         still = bad[listed[bad] & ~reached[bad]]
         retest = np.flatnonzero(reached & listed)
         return _distinct(np.concatenate([still, self.turned(positions, retest, MEND_COS)]), len(self.faces))
