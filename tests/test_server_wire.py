@@ -103,6 +103,8 @@ def test_gui_callbacks_change_the_simulation(app_factory, clients):
     assert eventually(lambda: thorax.exaggeration == 4.0)
     # A value the pattern refuses is reported, not applied.
     client.set_value(client.find_gui("I:E ratio (E/I)").uuid, 6.0)
+    # One change at a time: the sync after the first writes the pattern's rate back onto the slider.
+    assert eventually(lambda: app.error is not None or thorax.pattern.params["ie_ratio"] == 6.0)
     client.set_value(client.find_gui("Rate (breaths/min)").uuid, 20.0)
     assert eventually(lambda: app.error is not None or thorax.pattern.params["rate_bpm"] == 20.0)
 
