@@ -3,8 +3,9 @@
 Built in each presenter's own ``client.gui`` (never the shared ``server.gui``), so a follower has no
 handle to reach them. A widget's callback does nothing itself: it posts the matching ``Actions``
 method to the UI thread, which checks the role and changes the shared state; then every presenter's
-widgets are synced to that state with server-side assignments (viser runs callbacks for those too,
-with ``event.client`` None, which the callbacks ignore).
+widgets are synced to that state with server-side assignments, which the callbacks ignore. A
+callback reads the value on viser's event loop, right after the browser's change set it
+(``widget_events``).
 
 Hotkeys are viser commands (``add_command(hotkey=...)``, listed in the command palette, Ctrl+K);
 :data:`HOTKEYS` is the one table behind the commands, the help panel and the widget hints.
@@ -20,6 +21,7 @@ from anatomy.patterns import PATTERN_IDS, parameter_specs
 
 from .panels import camera_buttons
 from .text import escape_markdown
+from .widget_events import on_browser_change
 
 __all__ = [
     "HOTKEYS",
@@ -252,13 +254,8 @@ class PresenterControls:
         self._share_auto = None
         self.selected_organ: str = next(iter(model.specs))
 
-    # Every on_update below ignores server-side syncs (event.client is None).
-    def _on(self, handle, action: str, convert=lambda h: (h.value,)):
-        def callback(event) -> None:
-            if event.client is not None:
-                self.run(action, convert(handle))
-
-        handle.on_update(callback)
+    def _on(self, handle, action: str, convert=lambda value: (value,)):
+        on_browser_change(handle, lambda value: self.run(action, convert(value)))
         return handle
 
     def _on_click(self, handle, action: str, args: tuple = ()):
@@ -288,7 +285,7 @@ class PresenterControls:
                 hint="Breathing pattern (P / shift+P)",
             ),
             "choose_pattern",
-            lambda h: (_pattern_id(h.value),),
+            lambda value: (_pattern_id(value),),
         )
         self.description = gui.add_markdown(escape_markdown(shared.pattern_description))
         self.error = gui.add_markdown("", visible=False)
@@ -305,7 +302,7 @@ class PresenterControls:
                     hint="Step through one breath (arrow left / right)",
                 ),
                 "scrub",
-                lambda h: (h.value / 100.0,),
+                lambda value: (value / 100.0,),
             )
             volumes = shared.volumes
             self.hold = self._on(
@@ -348,7 +345,7 @@ class PresenterControls:
                         initial_value="none" if value is None else str(value),
                         hint=hint,
                     )
-                    self._on(handle, "set_param", lambda h, s=spec: (s.name, choice_value(s, h.value)))
+                    self._on(handle, "set_param", lambda value, s=spec: (s.name, choice_value(s, value)))
                 elif widget.kind == "share":
                     self._share_auto = gui.add_checkbox(
                         "Rib-cage share from posture", "ribcage_share" not in shared.explicit, hint=hint
@@ -357,7 +354,7 @@ class PresenterControls:
                     handle = gui.add_slider(
                         widget.label, widget.low, widget.high, widget.step, float(value), hint=hint
                     )
-                    self._on(handle, "set_param", lambda h, s=spec: (s.name, float(h.value)))
+                    self._on(handle, "set_param", lambda value, s=spec: (s.name, float(value)))
                 else:
                     initial = min(max(float(value), widget.low), widget.high)
                     handle = gui.add_slider(
@@ -366,7 +363,7 @@ class PresenterControls:
                     self._on(
                         handle,
                         "set_param",
-                        lambda h, s=spec: (s.name, round(h.value) if s.integer else float(h.value)),
+                        lambda value, s=spec: (s.name, round(value) if s.integer else float(value)),
                     )
                 self._param_handles[spec.name] = handle
         self._param_pattern = shared.pattern_name
@@ -382,7 +379,7 @@ class PresenterControls:
                 self.groups[group] = self._on(
                     gui.add_checkbox(title, view.group_visible(group), hint=f"Show or hide: {title} ({key})"),
                     "set_group",
-                    lambda h, g=group: (g, h.value),
+                    lambda value, g=group: (g, value),
                 )
         self.regions = {}
         regions = [part.region for spec in self.model.specs.values() for part in spec.parts if part.region]
@@ -394,7 +391,7 @@ class PresenterControls:
                     self.regions[region] = self._on(
                         gui.add_checkbox(title, view.region_visible(region), hint=f"{title} ({key})"),
                         "set_region",
-                        lambda h, r=region: (r, h.value),
+                        lambda value, r=region: (r, value),
                     )
         with gui.add_folder("One organ", expand_by_default=False):
             names = {spec.organ.name: organ_id for organ_id, spec in self.model.specs.items()}
@@ -402,11 +399,11 @@ class PresenterControls:
             self.organ = gui.add_dropdown(
                 "Organ", tuple(names), hint="Choose an organ to show, hide or highlight"
             )
-            self.organ.on_update(self._organ_selected)
+            on_browser_change(self.organ, self._organ_selected)
             self.organ_visible = self._on(
                 gui.add_checkbox("Show this organ", True),
                 "set_organ",
-                lambda h: (self.selected_organ, h.value),
+                lambda value: (self.selected_organ, value),
             )
             self._on_click(gui.add_button("Highlight / unhighlight (Q)"), "toggle_selected_highlight")
             self._on_click(gui.add_button("Clear highlights (shift+Q)"), "clear_highlights")
@@ -437,7 +434,7 @@ class PresenterControls:
                     hint="shift+L",
                 ),
                 "set_label_set",
-                lambda h: ("all" if h.value == "Every organ" else "key",),
+                lambda value: ("all" if value == "Every organ" else "key",),
             )
             self.exaggeration = self._on(
                 gui.add_slider(
@@ -451,9 +448,9 @@ class PresenterControls:
                 "set_exaggeration",
             )
 
-    def _organ_selected(self, event) -> None:
-        organ_id = self._organ_names.get(self.organ.value)
-        if organ_id is not None and event.client is not None:
+    def _organ_selected(self, name: str) -> None:
+        organ_id = self._organ_names.get(name)
+        if organ_id is not None:
             self.selected_organ = organ_id
             self.run("refresh_presenter", ())
 

@@ -15,6 +15,7 @@ import numpy as np
 from .camera import PRESETS
 from .readouts import CHARTS
 from .text import escape_markdown
+from .widget_events import on_browser_change
 
 __all__ = ["DETAIL_CHOICES", "DISPLAY_PRESETS", "ChartSet", "build_attribution", "build_help_table"]
 
@@ -66,13 +67,12 @@ class ChartSet:
             self._container = gui.add_folder("Live chart", expand_by_default=True)
             self._add(first)
 
-            @self.selector.on_update
-            def _(event) -> None:
-                if event.client is None:
-                    return
-                key = self._names.get(self.selector.value)
+            def chosen(title: str) -> None:
+                key = self._names.get(title)
                 if key is not None:
                     post(lambda: self.show_only(key))
+
+            on_browser_change(self.selector, chosen)
         else:
             for key in keys or tuple(CHARTS):
                 with gui.add_folder(CHARTS[key].title, expand_by_default=key in ("volume", "spirogram")):

@@ -20,6 +20,7 @@ from .panels import (
     camera_buttons,
 )
 from .text import escape_markdown
+from .widget_events import on_browser_change
 
 __all__ = ["ClientSession"]
 
@@ -121,12 +122,7 @@ class ClientSession:
         follow = gui.add_checkbox(
             "Follow the presenter's camera", self.follow, hint="Off to explore on your own (F)"
         )
-
-        @follow.on_update
-        def _(event) -> None:
-            if event.client is not None:
-                run("set_follow", (follow.value,))
-
+        on_browser_change(follow, lambda value: run("set_follow", (value,)))
         resync = gui.add_button("Re-sync to the presenter", hint="Follow the presenter's camera again (F)")
 
         @resync.on_click
@@ -152,12 +148,9 @@ class ClientSession:
                 initial_value=DISPLAY_PRESETS[self.preset],
                 hint="Affects only this browser (W)",
             )
-
-            @preset.on_update
-            def _(event) -> None:
-                if event.client is not None:
-                    key = next(k for k, v in DISPLAY_PRESETS.items() if v == preset.value)
-                    run("set_display_preset", (key,))
+            on_browser_change(
+                preset, lambda value: run("set_display_preset", (_key_of(DISPLAY_PRESETS, value),))
+            )
 
             detail = gui.add_dropdown(
                 "Stream detail",
@@ -165,13 +158,7 @@ class ClientSession:
                 initial_value=DETAIL_CHOICES[self.detail],
                 hint="Full detail needs more bandwidth (shift+W)",
             )
-
-            @detail.on_update
-            def _(event) -> None:
-                if event.client is not None:
-                    key = next(k for k, v in DETAIL_CHOICES.items() if v == detail.value)
-                    run("set_detail", (key,))
-
+            on_browser_change(detail, lambda value: run("set_detail", (_key_of(DETAIL_CHOICES, value),)))
             self.widgets["preset"] = preset
             self.widgets["detail"] = detail
 
@@ -198,3 +185,7 @@ class ClientSession:
             self.widgets["preset"].value = DISPLAY_PRESETS[self.preset]
         if "detail" in self.widgets:
             self.widgets["detail"].value = DETAIL_CHOICES[self.detail]
+
+
+def _key_of(titles: dict[str, str], title: str) -> str:
+    return next(key for key, text in titles.items() if text == title)

@@ -103,10 +103,43 @@ def test_gui_callbacks_change_the_simulation(app_factory, clients):
     assert eventually(lambda: thorax.exaggeration == 4.0)
     # A value the pattern refuses is reported, not applied.
     client.set_value(client.find_gui("I:E ratio (E/I)").uuid, 6.0)
-    # One change at a time: the sync after the first writes the pattern's rate back onto the slider.
-    assert eventually(lambda: app.error is not None or thorax.pattern.params["ie_ratio"] == 6.0)
     client.set_value(client.find_gui("Rate (breaths/min)").uuid, 20.0)
     assert eventually(lambda: app.error is not None or thorax.pattern.params["rate_bpm"] == 20.0)
+
+
+def test_a_slider_change_survives_a_sync_that_writes_over_it_at_once(app_factory, clients, monkeypatch):
+    app = app_factory()
+    client = clients(app)
+    thorax = app.sim.thorax
+    uuid = client.wait_gui("Rate (breaths/min)").uuid
+    (session,) = [s for s in app.sessions.values() if s.controls is not None]
+    handle = session.controls._param_handles["rate_bpm"]
+    old_rate = handle.value
+    new_rate = old_rate + 3.0
+
+    # What a presenter sync does when it lands just after viser set the browser's value: it writes the
+    # shared state's value, still the old one, back onto the slider. Here it lands both before
+    # viser's thread pool would run a callback and after the callbacks on the event loop have run.
+    def stale_sync() -> None:
+        handle.value = old_rate
+
+    executor = handle._impl.gui_api._thread_executor
+    submit = executor.submit
+
+    def submit_after_a_sync(fn, *args, **kwargs):
+        stale_sync()
+        return submit(fn, *args, **kwargs)
+
+    async def sync_after_the_callbacks(event) -> None:
+        if event.client is not None:
+            stale_sync()
+
+    monkeypatch.setattr(executor, "submit", submit_after_a_sync)
+    handle.on_update(sync_after_the_callbacks)
+    client.set_value(uuid, new_rate)
+    assert eventually(lambda: thorax.pattern.params["rate_bpm"] == new_rate, 10.0)
+    # The applied change is synced back, so the slider ends where the presenter put it.
+    assert eventually(lambda: handle.value == new_rate, 10.0)
 
 
 def test_scrubbing_while_paused_holds_the_breath(app_factory, clients):
