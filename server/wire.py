@@ -451,6 +451,12 @@ class WireClient:
         with self._condition:
             return any(e.props.get("label") == label for e in self.gui.values())
 
+    def wait_command(self, label: str, timeout_s: float = 10.0) -> str:
+        """Like :meth:`find_command`, waiting for the command to arrive (a browser's commands are
+        registered after its panel, so they can trail its first widgets)."""
+        self.wait_until(lambda: any(p.get("label") == label for p in self.commands.values()), timeout_s)
+        return self.find_command(label)
+
     def find_command(self, label: str) -> str:
         with self._condition:
             for uuid, props in self.commands.items():

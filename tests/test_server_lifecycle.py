@@ -237,9 +237,12 @@ def test_a_browser_that_never_reads_keeps_bounded_buffers_and_leaves_nothing(key
         server_socket = websock._live_connections[client_id].transport.get_extra_info("socket")
         server_socket.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
         broadcast = websock._broadcast_buffer
-        assert eventually(
-            lambda: broadcast.message_counter - broadcast.generator_cursors.get(client_id, 0) > 500, 60.0
-        ), "the stalled connection never fell behind"
+        # A cursor of -1 is a connection whose first window is not taken yet (under load it can trail
+        # the count by 500 before it starts): that is not a stall, and it moves on later.
+        def fell_behind() -> bool:
+            return 0 <= broadcast.generator_cursors.get(client_id, -1) < broadcast.message_counter - 500
+
+        assert eventually(fell_behind, 60.0), "the stalled connection never fell behind"
         connection = websock._live_connections[client_id]
         state = websock._client_state_from_id[client_id]
         stalled = (len(state.message_buffer.message_from_id), connection.transport.get_write_buffer_size())

@@ -172,6 +172,8 @@ def test_visibility_hides_a_group_and_a_lobe_for_everyone(app_factory, clients):
 def test_hotkeys_are_commands_listed_in_the_help(app_factory, clients):
     app = app_factory()
     client = clients(app)
+    for label in ("Pause / resume", "X-ray on / off", "Labels on / off"):
+        client.wait_command(label)
     labels = {props["label"]: props for props in client.commands.values()}
     assert labels["Pause / resume"]["hotkey"] == "space"
     assert labels["X-ray on / off"]["hotkey"] == "X"
