@@ -391,6 +391,10 @@ class StylusDesk:
             self._dent_wake.clear()
             with self._lock:
                 batch, self._dents = self._dents, {}
+                # A press counts from when it is taken, not when the simulation has it: a lift queued
+                # while it is being sent was dropped as lifting nothing, and the dent stayed for good.
+                sent = {key for key, dent in batch.items() if dent is not None and key not in pressed}
+                pressed.update(sent)
             for key, dent in batch.items():
                 try:
                     if dent is None:
@@ -401,10 +405,11 @@ class StylusDesk:
                     else:
                         organ_id, point, displacement = dent
                         self.sim.press(key, organ_id, point, displacement)
-                        with self._lock:
-                            pressed.add(key)
                 except Exception as error:  # noqa: BLE001 - refused or gone: feel the organ, do not dent
                     log.warning("stylus: dent %s not applied: %s", key, error)
+                    if key in sent:
+                        with self._lock:
+                            pressed.discard(key)
             time.sleep(period)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import numpy as np
@@ -93,6 +94,34 @@ def test_a_presenters_stroke_is_felt_along_the_normal_and_dents_the_lung(desk):
     sim = desk.sim
     assert eventually(lambda: (sim._step(), "lung_R" in sim.bus.latest().undented)[1], 10.0)
     desk.end(7)
+    assert eventually(lambda: (sim._step(), sim.bus.latest().undented == {})[1], 10.0)
+
+
+def test_a_lift_queued_while_its_press_is_still_being_sent_is_not_dropped(desk, monkeypatch):
+    # On a busy machine the browser let go while the dent sender was still handing the press to the
+    # simulation; the lift was taken for one of nothing pressed, and the lung stayed dented.
+    sim = desk.sim
+    sending, release = threading.Event(), threading.Event()
+    press, lift, lifted = sim.press, sim.lift, []
+
+    def slow_press(*args) -> None:
+        sending.set()
+        release.wait(10.0)
+        press(*args)
+
+    def recording_lift(key) -> None:
+        lifted.append(key)
+        lift(key)
+
+    monkeypatch.setattr(sim, "press", slow_press)
+    monkeypatch.setattr(sim, "lift", recording_lift)
+    show_only(desk, "lung_R")
+    hit = lateral_hit(desk)
+    desk._queue_dent("stylus-7", ("lung_R", hit.point, -0.004 * hit.normal))
+    assert sending.wait(10.0), "the press was never sent"
+    desk._queue_dent("stylus-7", None)
+    release.set()
+    assert eventually(lambda: lifted == ["stylus-7"], 10.0)
     assert eventually(lambda: (sim._step(), sim.bus.latest().undented == {})[1], 10.0)
 
 
