@@ -96,8 +96,10 @@ HEART_DENT_REACH_M = 0.04
 #: takes all. Too steep a fade turns triangles over beside the held underside (sunk 6 mm there, one did with
 #: all of the breath on the diaphragm at f = -0.25); with the imprint's fold guard none is left at 0.1, in
 #: a sweep every 0.02 from FRC to residual volume in six styles. Faded over 0.2, the heart's lower front,
-#: which takes 0.8-0.9 of the motion there, stayed 3 mm inside the second right costal cartilage at residual
-#: volume upright (at 0.1, 1.5 mm at most in any) and 0.85 mm inside the sternum supine (none).
+#: which takes 0.8-0.9 of the motion there, stayed 3.2 mm inside the second right costal cartilage at
+#: residual volume upright (2.1 mm at 0.1; 3.1 and 2.7 reached after other poses, as the imprint depends a
+#: little on the path), the trachea 2.9 mm inside the heart (1.6), and the heart 0.85 mm inside the sternum
+#: supine (none).
 IMPRINT_TAPER_SHARE = 0.1
 #: Organ groups whose surfaces near the heart at rest imprint it too, as the lungs do: where no lung lies
 #: between them, the rising heart went into the chest wall and the main bronchi below FRC.
