@@ -414,7 +414,7 @@ def test_at_residual_volume_the_heart_takes_the_chest_wall_s_and_the_bronchi_s_i
     wall_in_heart, heart_in_wall = _wall_and_heart_overlap_mm(thorax)
     # Upright and supine the heart's lower front takes all of the imprint: faded out over twice the share of
     # the diaphragm's motion, the trachea and the cartilages stayed 2.9-3.0 mm inside it upright (1.6 mm now).
-    wall_limit = 2.0 if style in thorax_module.FIT_STYLES[:2] else 5.0
+    wall_limit = 2.0 if style in STYLES_THAT_HOLD.values() else 5.0
     for organ_id, depth in wall_in_heart.items():
         assert depth <= wall_limit, f"{organ_id}'s vertices are {depth:.1f} mm inside the heart"
     for organ_id, depth in heart_in_wall.items():
