@@ -34,6 +34,7 @@ import logging
 import math
 import threading
 from collections.abc import Callable, Mapping
+from pathlib import Path
 
 import numpy as np
 
@@ -62,7 +63,7 @@ from .soft import (
     SheetSkins,
 )
 
-__all__ = ["Thorax", "build_thorax", "load_thorax"]
+__all__ = ["SHIPPED_LUNG_FLIPS", "Thorax", "build_thorax", "load_thorax", "refit_shipped_lung_flips"]
 
 Progress = Callable[[str, float], None]
 
@@ -129,6 +130,13 @@ FIT_STYLES = ({}, {"posture": "supine"}, {"paralysis": "left"}, {"paralysis": "r
               {"ribcage_share": 0.0}, {"ribcage_share": 1.0})
 FIT_FRACTION_STEP = 0.05
 FIT_ROUNDS = 4
+#: The lungs' flips for the built-in thorax, written by ``ribcage fit-lungs``. Shipped rather than fitted on
+#: each machine, so every machine breathes the same triangulation, and tuning the motion keeps it: refitted
+#: after each such change, the greedy fit found a new set of flips, and each left some triangle turned over
+#: that the fold guards could not turn back (upright at residual volume, after the paralysed domes' feedback
+#: stopped winding up). Rewrite it with that command when the procedural geometry changes (the thorax then
+#: fits its own meanwhile, and a test fails) or when the motion has moved far from what it was fitted to.
+SHIPPED_LUNG_FLIPS = Path(__file__).with_name("lung_flips.txt")
 #: Radius of the stylus tip's flat end, which presses the surface vertices under it.
 PRESS_RADIUS_M = 0.004
 #: Deepest dent the model takes; a stylus pushed further is felt (the force is clamped) but not followed.
@@ -139,13 +147,15 @@ class Thorax:
     """A thorax breathing under a respiration pattern. See the module docstring for one frame's flow.
 
     ``fit_triangulation`` (the default) fits the lungs' edges to the motion before the first frame
-    (``anatomy.triangulation_fit``): a minute or two the first time for a geometry, then cached; the faces
-    that still came near turning over are then watched every frame and mended (``anatomy.fold_guard``).
-    Without it the lungs keep their generated faces, have no fold guard, and some of their triangles turn
-    over beyond quiet breathing."""
+    (``anatomy.triangulation_fit``): the built-in thorax takes the flips shipped in ``SHIPPED_LUNG_FLIPS``
+    (unless ``use_shipped_flips`` is false), other geometry is fitted, a few minutes the first time, then
+    cached. The thorax then probes the poses it breathes through, and the faces that came near turning over
+    in them are watched every frame and mended (``anatomy.fold_guard``). Without it the lungs keep their
+    generated faces, have no fold guard, and some of their triangles turn over beyond quiet breathing."""
 
     def __init__(self, organs: Mapping[str, Organ], materials: Mapping | None = None,
-                 progress: Progress | None = None, fit_triangulation: bool = True) -> None:
+                 progress: Progress | None = None, fit_triangulation: bool = True,
+                 use_shipped_flips: bool = True) -> None:
         report = progress or (lambda message, fraction: None)
         self.organs: dict[str, Organ] = dict(organs)
         chosen = {**DEFAULT_MATERIALS, **(materials or {})}
@@ -177,13 +187,18 @@ class Thorax:
         self._gather_heart_obstacles()
         self._guards = {organ: OrganGuard(organ, coupler, log) for organ, coupler in
                         (("cartilages", self.cartilages), ("diaphragm", self.diaphragm))}
-        fit_key = self._lung_fit_key(chosen) if fit_triangulation else None
+        fit_key = self._lung_fit_key(chosen, use_shipped_flips) if fit_triangulation else None
+        # Of the generated meshes, before any flip: the key ``SHIPPED_LUNG_FLIPS`` must carry to be used.
+        self.lung_mesh_key = triangulation_fit.mesh_key(self._rest_arrays(), self._fit_context(chosen))
         cached = triangulation_fit.cached_fit(fit_key) if fit_key else None
+        shipped = (triangulation_fit.read_shipped_flips(SHIPPED_LUNG_FLIPS, self.lung_mesh_key)
+                   if fit_key and use_shipped_flips and cached is None else None)
         self.heart_fold_guard: FoldGuard | None = None
         self.imprint_fold_guard: FoldGuard | None = None
-        if cached:
-            self._set_lung_faces(triangulation_fit.apply_flips(Combined.of(self.organs, LUNG_IDS).faces, cached[0]))
-        self.lung_flips: tuple[triangulation_fit.EdgeFlip, ...] = tuple(cached[0] if cached else ())
+        flips = cached[0] if cached else shipped
+        if flips:
+            self._set_lung_faces(triangulation_fit.apply_flips(Combined.of(self.organs, LUNG_IDS).faces, flips))
+        self.lung_flips: tuple[triangulation_fit.EdgeFlip, ...] = tuple(flips or ())
         self._build_lungs()
         self._exaggeration = 1.0
         self.time = 0.0
@@ -198,7 +213,10 @@ class Thorax:
         report("calibrating the diaphragm", 0.6)
         self._calibrate()
         if fit_key and cached is None:
-            flips, poses = self._fitted_lung_flips(report)
+            if shipped is None:
+                flips, poses = self._fitted_lung_flips(report)
+            else:
+                flips, poses = shipped, self._probe_poses(report, 0)
             self.lung_flips = tuple(flips)
             meshes = {"lungs": (self.lungs.mesh.vertices, self.lungs.mesh.faces),
                       **{i: (self.organs[i].vertices, self.organs[i].faces) for i in ("diaphragm", "heart")}}
@@ -281,11 +299,16 @@ class Thorax:
         soft_rest = [self.organs[organ_id].vertices[rows] for organ_id, rows in soft.items()]
         self._heart_obstacles_rest = np.vstack([self._heart_obstacle_bones.points, *soft_rest])
 
-    def _lung_fit_key(self, materials: Mapping) -> str:
-        """What the lungs' fitted flips depend on (``anatomy.triangulation_fit.fit_key``)."""
-        return triangulation_fit.fit_key(
-            [a for i in sorted(self.organs) for a in (self.organs[i].vertices, self.organs[i].faces)],
-            f"{sorted(materials.items())} {FIT_STYLES} {FIT_FRACTION_STEP} {FIT_ROUNDS}")
+    def _lung_fit_key(self, materials: Mapping, use_shipped_flips: bool) -> str:
+        """What the lungs' flips and the fold guards' watch lists depend on (``triangulation_fit.fit_key``)."""
+        return triangulation_fit.fit_key(self._rest_arrays(), f"{self._fit_context(materials)} {use_shipped_flips}")
+
+    def _rest_arrays(self) -> list[np.ndarray]:
+        return [a for i in sorted(self.organs) for a in (self.organs[i].vertices, self.organs[i].faces)]
+
+    @staticmethod
+    def _fit_context(materials: Mapping) -> str:
+        return f"{sorted(materials.items())} {FIT_STYLES} {FIT_FRACTION_STEP} {FIT_ROUNDS}"
 
     def _fitted_lung_flips(self, report: Progress) -> tuple[list, dict[str, np.ndarray]]:
         """Rounds of probing and flipping. A round's flips change the blend that carries the lungs' free
@@ -457,6 +480,14 @@ class Thorax:
         return (float(np.clip(left / self._tendon_area_ml_per_m["left"], -cap, cap)),
                 float(np.clip(right / self._tendon_area_ml_per_m["right"], -cap, cap)))
 
+    def _diaphragm_reach_ml(self) -> float:
+        """The most diaphragmatic volume, either way, that still moves a dome the way it asks: past it every
+        dome that moves with the diaphragm's part sits at ``MAX_DOME_DESCENT_M``, and only a paralysed one,
+        which moves against it, would go on."""
+        shares = patterns.split_diaphragm_volume(self.pattern, 1.0)
+        areas = (self._tendon_area_ml_per_m["left"], self._tendon_area_ml_per_m["right"])
+        return max(MAX_DOME_DESCENT_M * area / share for share, area in zip(shares, areas) if share > 0)
+
     # ---------------------------------------------------------------------------------------------
     # Touch: a stylus denting the soft organs
 
@@ -603,9 +634,17 @@ class Thorax:
             # other lung and the whole cage would move for a press), so the correction waits while pressed.
             if not self._presses:
                 self._feedback_ml += (1.0 if settle else VOLUME_FEEDBACK_GAIN) * error
-            # No wind-up while the domes sit at their limit: the shortfall cannot be made up.
+            # No wind-up past the domes' reach on inspiration: the shortfall cannot be made up there, and
+            # with one side paralysed more of it only moved the paralysed dome the wrong way. Wound up to both
+            # domes' full descent, it drove that dome to its own 100 mm limit, and the left-paralysed lungs
+            # held 651 ml above FRC at f = 0.286 against 823 ml at f = 0.236 (now 869 ml, and 1,431 at TLC
+            # against 895). Below FRC the old bound stays: held to the reach there too, the healthy dome at
+            # its limit lifted the heart 4.6 mm into the sternum at residual volume, past what its imprint
+            # mends, where the wound-up paralysed dome (54 mm down) keeps it within 2.5 mm.
+            reach = self._diaphragm_reach_ml()
+            asked = volume_above_frc_ml - self._rib_volume_ml(fraction)
             limit = MAX_DOME_DESCENT_M * sum(self._tendon_area_ml_per_m.values())
-            self._feedback_ml = float(np.clip(self._feedback_ml, -limit, limit))
+            self._feedback_ml = min(max(self._feedback_ml, -limit), reach - asked)
             if settle and abs(error) < 2.0:
                 break
         self._target_above_frc_ml = volume_above_frc_ml
@@ -824,6 +863,19 @@ def build_thorax(sex: str = "male", scale: float = 1.0, *, materials: Mapping | 
     report = progress or (lambda message, fraction: None)
     organs = build_geometry(sex=sex, scale=scale)
     return Thorax(organs, materials=materials, progress=report)
+
+
+def refit_shipped_lung_flips(progress: Progress | None = None) -> Path:
+    """Fit the built-in thorax's lungs to the present motion, with no shipped flips, and write the flips to
+    ``SHIPPED_LUNG_FLIPS`` (``ribcage fit-lungs``). Returns the file's path."""
+    from .geometry import build_geometry
+
+    thorax = Thorax(build_geometry(), progress=progress, use_shipped_flips=False)
+    note = (f"The lungs' edge flips for the built-in thorax ({len(thorax.lung_flips)}), fitted by `ribcage fit-lungs`\n"
+            "(anatomy.triangulation_fit): each line 'a b c d' replaces the edge (a, b) of the lungs' combined\n"
+            "mesh with (c, d). The key names the rest meshes and settings they were fitted for.")
+    triangulation_fit.write_shipped_flips(SHIPPED_LUNG_FLIPS, thorax.lung_mesh_key, thorax.lung_flips, note)
+    return SHIPPED_LUNG_FLIPS
 
 
 def load_thorax(manifest_path, sex: str = "male", scale: float = 1.0, *, materials: Mapping | None = None,

@@ -25,7 +25,8 @@ from scipy.sparse import coo_matrix
 from .geometry.cache import add_sources, cache_directory, write_atomically
 from .geometry.meshing import vertex_normals
 
-__all__ = ["EdgeFlip", "apply_flips", "cached_fit", "facing", "fit_flips", "fit_key", "store_fit", "turned_over"]
+__all__ = ["EdgeFlip", "apply_flips", "cached_fit", "facing", "fit_flips", "fit_key", "mesh_key", "read_shipped_flips",
+           "store_fit", "turned_over", "write_shipped_flips"]
 
 #: A flip may not make a triangle thinner than this (area over the longest edge squared; 0.43 is
 #: equilateral), so the fitted mesh shades as smoothly at rest as the generated one.
@@ -264,11 +265,58 @@ def fit_key(arrays, context: str) -> str:
     root = Path(__file__).resolve().parent
     add_sources(digest, sorted(root.glob("*.py")) + sorted(root.glob("geometry/*.py"))
                 + sorted(root.parent.glob("chainmail/*.py")))
+    return _with_arrays(digest, arrays)
+
+
+def mesh_key(arrays, context: str) -> str:
+    """A hash of the rest meshes (``arrays``) and the settings (``context``) a fit was made for, but not of the
+    code that moves them: the flips a file ships (:func:`read_shipped_flips`) stay valid, and stay the same
+    on every machine, while the motion is tuned. (Refitted after every such change, the greedy fit turned out
+    a new set of flips each time, and each set left other triangles turned over.)"""
+    return _with_arrays(hashlib.sha256(context.encode()), arrays)
+
+
+def _with_arrays(digest, arrays) -> str:
     for array in arrays:
         array = np.ascontiguousarray(array)
         digest.update(f"{array.dtype} {array.shape}".encode())
         digest.update(array.tobytes())
     return digest.hexdigest()[:20]
+
+
+_SHIPPED_HEADER = "mesh"
+
+
+def read_shipped_flips(path: Path, key: str) -> list[EdgeFlip] | None:
+    """The flips in the text file ``path`` (:func:`write_shipped_flips`) if it was written for ``key``
+    (:func:`mesh_key`); None if it was written for other meshes. A file that is there but unreadable is an
+    error naming it and the line."""
+    path = Path(path)
+    if not path.exists():
+        return None
+    lines = [line.split("#", 1)[0].strip() for line in path.read_text(encoding="utf-8").splitlines()]
+    numbered = [(n, line) for n, line in enumerate(lines, start=1) if line]
+    if not numbered or numbered[0][1].split()[0] != _SHIPPED_HEADER or len(numbered[0][1].split()) != 2:
+        raise ValueError(f"{path}: expected a first line '{_SHIPPED_HEADER} <key>' before the flips")
+    if numbered[0][1].split()[1] != key:
+        return None
+    flips = []
+    for n, line in numbered[1:]:
+        fields = line.split()
+        if len(fields) != 4 or not all(field.isdigit() for field in fields):
+            raise ValueError(f"{path}, line {n}: expected four vertex ids 'a b c d', got {line!r}")
+        flips.append(EdgeFlip(*map(int, fields)))
+    return flips
+
+
+def write_shipped_flips(path: Path, key: str, flips, note: str) -> None:
+    """Write ``flips`` for meshes ``key`` to ``path`` as text, after the comment lines of ``note``."""
+    comments = "".join(f"# {line}".rstrip() + "\n" for line in note.splitlines())
+    rows = "".join(f"{f.a} {f.b} {f.c} {f.d}\n" for f in flips)
+    path = Path(path)
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(f"{comments}{_SHIPPED_HEADER} {key}\n{rows}", encoding="utf-8")
+    partial.replace(path)
 
 
 def cached_fit(key: str) -> tuple[list[EdgeFlip], dict[str, np.ndarray]] | None:

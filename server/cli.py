@@ -148,6 +148,12 @@ def _build_parser() -> argparse.ArgumentParser:
         "--sex", choices=("male", "female"), default="male", help="subject (default: %(default)s)"
     )
 
+    commands.add_parser(
+        "fit-lungs",
+        help="fit the built-in thorax's lung triangulation to the present motion and rewrite the shipped "
+        "flips (anatomy/lung_flips.txt; a few minutes)",
+    )
+
     bench = commands.add_parser("bench", help="run a benchmark: print a table and optionally write JSON")
     bench.add_argument("name", choices=BENCHMARKS + ("all",), help="which benchmark")
     bench.add_argument("--json", metavar="FILE", help="also write the results to FILE as JSON")
@@ -503,6 +509,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_export(
             args.lesson, args.out, fps=args.fps, max_seconds_per_step=args.max_seconds_per_step, sex=args.sex
         )
+    if args.command == "fit-lungs":
+        from anatomy.thorax import refit_shipped_lung_flips
+
+        print(f"wrote {refit_shipped_lung_flips(progress=_progress_printer())}")
+        return 0
     if args.command == "bench":
         from bench import run_benchmark
 

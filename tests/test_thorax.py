@@ -17,7 +17,7 @@ from anatomy.geometry.spatial import TriangleIndex, winding_numbers
 from anatomy.rotations import rotation_vector
 from anatomy.soft import Combined
 from anatomy.thorax import LUNG_IDS, Thorax, build_thorax
-from anatomy.triangulation_fit import apply_flips
+from anatomy.triangulation_fit import apply_flips, read_shipped_flips
 
 
 @pytest.fixture(scope="module")
@@ -324,6 +324,15 @@ def test_a_diaphragm_vertex_a_hair_from_the_costal_margin_rides_it(thorax):
     thorax.set_pattern("quiet")
 
 
+def test_the_built_in_thorax_breathes_the_shipped_lung_flips(thorax):
+    shipped = read_shipped_flips(thorax_module.SHIPPED_LUNG_FLIPS, thorax.lung_mesh_key)
+    # Otherwise the thorax fits flips of its own, which may fold where these do not: rewrite the file with
+    # `ribcage fit-lungs` after changing the procedural geometry, and see that the fold tests still pass.
+    assert shipped is not None, f"{thorax_module.SHIPPED_LUNG_FLIPS.name} was written for other meshes"
+    assert thorax.lung_flips == tuple(shipped)
+    assert len(shipped) > 0
+
+
 def test_the_lungs_are_their_generated_meshes_with_the_fitted_flips_inside_each_lobe(thorax):
     generated = build_geometry()
     assert len(thorax.lung_flips) > 0
@@ -455,12 +464,27 @@ def test_readouts_are_measured_and_exaggeration_is_display_only(thorax):
 
 
 def test_paralysed_hemidiaphragm_rises_on_inspiration(thorax):
+    # At the top of a quiet breath. Past f = 0.25 the healthy dome is at its 100 mm limit and the rigid
+    # tendon, tilted its most, carries the paralysed summit down a little with it.
     thorax.set_pattern("quiet", paralysis="left")
     thorax.set_inspiration(0.0)
-    thorax.set_pattern("quiet", paralysis="left")
-    thorax.set_inspiration(0.3)
+    thorax.set_inspiration(thorax.pattern.params["tidal_volume_ml"] / thorax.pattern.volumes.ic_ml)
     readout = thorax.readouts()
     assert readout["diaphragm_excursion_left_mm"] < 0 < readout["diaphragm_excursion_right_mm"]
+    thorax.set_pattern("quiet")
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_with_one_side_paralysed_the_lungs_hold_more_the_deeper_the_pose(thorax, side):
+    # Wound up once the healthy dome was at its limit, the volume feedback drove the paralysed dome the wrong
+    # way to its own: with the left side paralysed the lungs held 823 ml above FRC at f = 0.236 and 651 ml
+    # at 0.286.
+    thorax.set_pattern("quiet", paralysis=side)
+    volumes = []
+    for fraction in (-0.314, -0.2, -0.1, 0.0, 0.1, 0.236, 0.286, 0.4, 0.7, 1.0):
+        thorax.set_inspiration(fraction)
+        volumes.append(sum(signed_volume(thorax.positions(i), thorax.organs[i].faces) for i in LUNG_IDS))
+    assert np.all(np.diff(volumes) > 1e-6), np.round(1e6 * np.array(volumes))
     thorax.set_pattern("quiet")
 
 

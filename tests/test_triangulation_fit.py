@@ -11,8 +11,11 @@ from anatomy.triangulation_fit import (
     cached_fit,
     facing,
     fit_flips,
+    mesh_key,
+    read_shipped_flips,
     store_fit,
     turned_over,
+    write_shipped_flips,
 )
 from tests.test_thorax import inverted_faces
 
@@ -144,3 +147,34 @@ def test_fitted_flips_and_their_watch_list_are_kept_on_disk_and_a_damaged_file_i
     store_fit(key, [], {})
     monkeypatch.setattr(triangulation_fit, "_memory", {})
     assert cached_fit(key) == ([], {})
+
+
+def test_shipped_flips_are_read_back_only_for_the_meshes_they_were_written_for(tmp_path):
+    path = tmp_path / "flips.txt"
+    key = mesh_key([np.arange(6.0), np.arange(3)], "settings")
+    assert key == mesh_key([np.arange(6.0), np.arange(3)], "settings")
+    assert key != mesh_key([np.arange(6.0) + 1e-12, np.arange(3)], "settings")
+    assert key != mesh_key([np.arange(6.0), np.arange(3)], "other settings")
+    assert read_shipped_flips(path, key) is None
+    flips = [EdgeFlip(1, 2, 3, 4), EdgeFlip(50, 60, 70, 80)]
+    write_shipped_flips(path, key, flips, "what they are\n\nwhere they came from")
+    assert path.read_text().splitlines() == ["# what they are", "#", "# where they came from", f"mesh {key}",
+                                             "1 2 3 4", "50 60 70 80"]
+    assert read_shipped_flips(path, key) == flips
+    assert read_shipped_flips(path, mesh_key([np.arange(7.0)], "settings")) is None
+    write_shipped_flips(path, key, [], "none needed")
+    assert read_shipped_flips(path, key) == []
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("", r"flips\.txt: expected a first line 'mesh <key>' before the flips"),
+    ("1 2 3 4\n", r"flips\.txt: expected a first line 'mesh <key>'"),
+    ("# note\nmesh KEY\n1 2 3 4\n1 2 three 4\n", r"flips\.txt, line 4: expected four vertex ids 'a b c d', got '1 2 three 4'"),
+    ("mesh KEY\n1 2 3\n", r"flips\.txt, line 2: expected four vertex ids"),
+    ("mesh KEY\n1 -2 3 4\n", r"flips\.txt, line 2: expected four vertex ids"),
+])
+def test_a_damaged_shipped_flips_file_is_an_error_naming_it_and_the_line(tmp_path, text, message):
+    path = tmp_path / "flips.txt"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message):
+        read_shipped_flips(path, "KEY")
