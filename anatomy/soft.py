@@ -446,11 +446,20 @@ class DiaphragmCoupler:
         system = np.column_stack([np.ones(3), points[:, 1] - self.hinge[1], -(points[:, 0] - self.hinge[0])])
         sink, pitch, roll = np.linalg.solve(system, wanted)
         if abs(roll) > self.MAX_ROLL_RAD:
-            # Held at the cap, the roll leaves the summits' mean height and the hinge's to sink and pitch.
+            # Held at the cap, the roll leaves the hinge's height to sink and pitch, and on inspiration that
+            # of the summit that descends less (the paralysed one, sucked up): the other falls short. With the
+            # summits' mean kept instead, the healthy dome at its limit carried the paralysed summit down with
+            # the tendon, 4 mm (left) and 10 mm (right) from f = 0.25 to TLC while commanded 11-16 mm up.
+            # Below FRC the mean stays: keeping the rising healthy summit's height there lifted the tendon
+            # by 43 mm at residual volume, and lung and heart triangles turned over that no guard could mend.
             roll = float(np.copysign(self.MAX_ROLL_RAD, roll))
             rolled = wanted - roll * system[:, 2]
-            sink, pitch = np.linalg.solve(np.array([system[:2, :2].mean(axis=0), system[2, :2]]),
-                                          np.array([rolled[:2].mean(), rolled[2]]))
+            if mean > 0.0:
+                kept = [int(np.argmax(wanted[:2])), 2]
+                sink, pitch = np.linalg.solve(system[kept, :2], rolled[kept])
+            else:
+                sink, pitch = np.linalg.solve(np.array([system[:2, :2].mean(axis=0), system[2, :2]]),
+                                              np.array([rolled[:2].mean(), rolled[2]]))
         rotation = _rotation_y(roll) @ _rotation_x(pitch)
         translation = self.hinge - rotation @ self.hinge + np.array([0.0, 0.0, sink])
         drift = (rotation @ self.centre + translation - self.centre)[1]

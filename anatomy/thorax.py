@@ -637,10 +637,10 @@ class Thorax:
             # No wind-up past the domes' reach on inspiration: the shortfall cannot be made up there, and
             # with one side paralysed more of it only moved the paralysed dome the wrong way. Wound up to both
             # domes' full descent, it drove that dome to its own 100 mm limit, and the left-paralysed lungs
-            # held 651 ml above FRC at f = 0.286 against 823 ml at f = 0.236 (now 869 ml, and 1,431 at TLC
-            # against 895). Below FRC the old bound stays: held to the reach there too, the healthy dome at
-            # its limit lifted the heart 4.6 mm into the sternum at residual volume, past what its imprint
-            # mends, where the wound-up paralysed dome (54 mm down) keeps it within 2.5 mm.
+            # held 651 ml above FRC at f = 0.286 against 823 ml at f = 0.236 (now 594 against 550 ml, and
+            # 1,144 at TLC against 895). Below FRC the old bound stays: held to the reach there too, the
+            # healthy dome at its limit lifted the heart 4.6 mm into the sternum at residual volume, past what
+            # its imprint mends, where the wound-up paralysed dome (54 mm down) keeps it within 2.5 mm.
             reach = self._diaphragm_reach_ml()
             asked = volume_above_frc_ml - self._rib_volume_ml(fraction)
             limit = MAX_DOME_DESCENT_M * sum(self._tendon_area_ml_per_m.values())

@@ -463,14 +463,22 @@ def test_readouts_are_measured_and_exaggeration_is_display_only(thorax):
     thorax.set_pattern("quiet")
 
 
-def test_paralysed_hemidiaphragm_rises_on_inspiration(thorax):
-    # At the top of a quiet breath. Past f = 0.25 the healthy dome is at its 100 mm limit and the rigid
-    # tendon, tilted its most, carries the paralysed summit down a little with it.
-    thorax.set_pattern("quiet", paralysis="left")
-    thorax.set_inspiration(0.0)
-    thorax.set_inspiration(thorax.pattern.params["tidal_volume_ml"] / thorax.pattern.volumes.ic_ml)
-    readout = thorax.readouts()
-    assert readout["diaphragm_excursion_left_mm"] < 0 < readout["diaphragm_excursion_right_mm"]
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_a_paralysed_hemidiaphragm_rises_all_through_inspiration(thorax, side):
+    # Once the healthy dome was at its limit (from f = 0.2-0.25), the rigid tendon at its largest tilt
+    # carried the paralysed summit down with it: 4 mm (left) and 10 mm (right) below FRC from there to TLC.
+    healthy = "right" if side == "left" else "left"
+    diaphragm = thorax.organs["diaphragm"]
+
+    def descent_mm(dome: str) -> float:
+        summit = diaphragm.vertex_sets[f"dome_{dome}_apex"]
+        return 1000.0 * float((diaphragm.vertices[summit, 2] - thorax.positions("diaphragm")[summit, 2]).mean())
+
+    thorax.set_pattern("quiet", paralysis=side)
+    for fraction in (0.05, thorax.pattern.params["tidal_volume_ml"] / thorax.pattern.volumes.ic_ml, 0.3, 0.6, 1.0):
+        thorax.set_inspiration(fraction)
+        assert descent_mm(side) < 0.0 < descent_mm(healthy), f"f={fraction}"
+        assert thorax.readouts()[f"diaphragm_excursion_{side}_mm"] == pytest.approx(descent_mm(side))
     thorax.set_pattern("quiet")
 
 
