@@ -22,7 +22,7 @@ Breathing style, accepted by every pattern:
   abdomen; default by posture, upright 0.6, supine 0.35 (§6.4). See :func:`split_volume` for how the
   share evolves toward TLC.
 * ``posture``: "upright" | "supine"; also lowers FRC supine (:meth:`LungVolumes.for_subject`).
-* ``paralysis``: None | "left" | "right": that hemidiaphragm moves paradoxically
+* ``paralysis``: None | "left" | "right": that hemidiaphragm moves paradoxically on inspiration
   (:func:`split_diaphragm_volume`).
 * ``sex``: "male" | "female"; female volumes, and volume defaults, are 22 % lower.
 """
@@ -88,9 +88,12 @@ CHEYNE_STOKES_MIN_BREATHS = 3
 # Right lung ≈55 % of the total (thorax-data §4.5 [textbook]); we let the right dome carry the same
 # share of the diaphragmatic volume [estimate].
 RIGHT_HEMIDIAPHRAGM_SHARE = 0.55
-# A paralysed hemidiaphragm is sucked up by the falling pleural pressure. Its volume change is taken
-# as this fraction of what that side would normally move, with the opposite sign [estimate: teaching
-# choice; sniff-test fluoroscopy shows paradoxical rises a fraction of the healthy descent].
+# A paralysed hemidiaphragm is sucked up by the falling pleural pressure on inspiration. Its volume
+# change is taken as this fraction of what that side would normally move, with the opposite sign
+# [estimate: teaching choice; sniff-test fluoroscopy shows paradoxical rises a fraction of the healthy
+# descent]. Below FRC expiration is active: the abdominal muscles push the abdominal contents, and with
+# them both domes, up, the flaccid one as far as the other (a passive diaphragm holds no pressure across
+# it), so there it moves as a healthy one does.
 PARADOXICAL_DIAPHRAGM_FRACTION = 0.3
 
 
@@ -838,21 +841,23 @@ def split_diaphragm_volume(pattern: Pattern, diaphragm_ml):
     """(left_ml, right_ml): the diaphragmatic volume above FRC shared between the hemidiaphragms.
 
     Normally the right dome carries ``RIGHT_HEMIDIAPHRAGM_SHARE`` (0.55, like the right lung). With
-    ``paralysis`` set, that side moves the opposite way by ``PARADOXICAL_DIAPHRAGM_FRACTION`` (0.3) of
-    its normal share (it rises as the chest inspires), and the healthy side makes up the difference,
-    so the two still add up to ``diaphragm_ml`` and the lung volume tracks the pattern. The
-    simulation turns each part into its dome's excursion.
+    ``paralysis`` set, above FRC that side moves the opposite way by ``PARADOXICAL_DIAPHRAGM_FRACTION``
+    (0.3) of its normal share (it rises as the chest inspires), and the healthy side makes up the
+    difference, so the two still add up to ``diaphragm_ml`` and the lung volume tracks the pattern;
+    below FRC both move as normally (see the fraction's notes). The simulation turns each part into its
+    dome's excursion.
     """
     diaphragm = _float_or_array(diaphragm_ml)
     right = RIGHT_HEMIDIAPHRAGM_SHARE * diaphragm
     left = diaphragm - right
-    if pattern.paralysis == "left":
-        left = -PARADOXICAL_DIAPHRAGM_FRACTION * left
-        right = diaphragm - left
-    elif pattern.paralysis == "right":
-        right = -PARADOXICAL_DIAPHRAGM_FRACTION * right
-        left = diaphragm - right
-    return left, right
+    if pattern.paralysis is None:
+        return left, right
+    paralysed = left if pattern.paralysis == "left" else right
+    paralysed = np.where(diaphragm > 0.0, -PARADOXICAL_DIAPHRAGM_FRACTION, 1.0) * paralysed
+    if not np.ndim(diaphragm):
+        paralysed = float(paralysed)
+    healthy = diaphragm - paralysed
+    return (paralysed, healthy) if pattern.paralysis == "left" else (healthy, paralysed)
 
 
 def _float_or_array(value):

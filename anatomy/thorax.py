@@ -480,13 +480,14 @@ class Thorax:
         return (float(np.clip(left / self._tendon_area_ml_per_m["left"], -cap, cap)),
                 float(np.clip(right / self._tendon_area_ml_per_m["right"], -cap, cap)))
 
-    def _diaphragm_reach_ml(self) -> float:
-        """The most diaphragmatic volume, either way, that still moves a dome the way it asks: past it every
-        dome that moves with the diaphragm's part sits at ``MAX_DOME_DESCENT_M``, and only a paralysed one,
-        which moves against it, would go on."""
-        shares = patterns.split_diaphragm_volume(self.pattern, 1.0)
+    def _diaphragm_reach_ml(self, sign: float) -> float:
+        """The most diaphragmatic volume, of ``sign`` (+1 above FRC, -1 below), that still moves a dome the
+        way it asks: past it every dome that moves with the diaphragm's part sits at ``MAX_DOME_DESCENT_M``,
+        and only a paralysed one, which moves against it, would go on."""
+        shares = patterns.split_diaphragm_volume(self.pattern, sign)
         areas = (self._tendon_area_ml_per_m["left"], self._tendon_area_ml_per_m["right"])
-        return max(MAX_DOME_DESCENT_M * area / share for share, area in zip(shares, areas) if share > 0)
+        return max(MAX_DOME_DESCENT_M * area / (sign * share) for share, area in zip(shares, areas)
+                   if sign * share > 0)
 
     # ---------------------------------------------------------------------------------------------
     # Touch: a stylus denting the soft organs
@@ -634,17 +635,14 @@ class Thorax:
             # other lung and the whole cage would move for a press), so the correction waits while pressed.
             if not self._presses:
                 self._feedback_ml += (1.0 if settle else VOLUME_FEEDBACK_GAIN) * error
-            # No wind-up past the domes' reach on inspiration: the shortfall cannot be made up there, and
-            # with one side paralysed more of it only moved the paralysed dome the wrong way. Wound up to both
-            # domes' full descent, it drove that dome to its own 100 mm limit, and the left-paralysed lungs
-            # held 651 ml above FRC at f = 0.286 against 823 ml at f = 0.236 (now 594 against 550 ml, and
-            # 1,144 at TLC against 895). Below FRC the old bound stays: held to the reach there too, the
-            # healthy dome at its limit lifted the heart 4.6 mm into the sternum at residual volume, past what
-            # its imprint mends, where the wound-up paralysed dome (54 mm down) keeps it within 2.5 mm.
-            reach = self._diaphragm_reach_ml()
+            # No wind-up past the domes' reach: the shortfall cannot be made up there, and with one side
+            # paralysed more of it only moved the paralysed dome the wrong way. Wound up to both domes' full
+            # descent, it drove that dome to its own 100 mm limit, and the left-paralysed lungs held 651 ml
+            # above FRC at f = 0.286 against 823 ml at f = 0.236 (now 594 against 550 ml, and 1,144 at TLC
+            # against 895).
             asked = volume_above_frc_ml - self._rib_volume_ml(fraction)
-            limit = MAX_DOME_DESCENT_M * sum(self._tendon_area_ml_per_m.values())
-            self._feedback_ml = min(max(self._feedback_ml, -limit), reach - asked)
+            self._feedback_ml = min(max(self._feedback_ml, -self._diaphragm_reach_ml(-1.0) - asked),
+                                    self._diaphragm_reach_ml(1.0) - asked)
             if settle and abs(error) < 2.0:
                 break
         self._target_above_frc_ml = volume_above_frc_ml

@@ -250,6 +250,12 @@ class TestStyle:
             paralysed, healthy = (left, right) if side == "left" else (right, left)
             assert paralysed < 0.0 < healthy  # paradoxical rise on inspiration
             assert left + right == pytest.approx(200.0)
+            # Below FRC (active expiration) both rise as they normally do.
+            assert split_diaphragm_volume(make_pattern("quiet", paralysis=side), -200.0) == pytest.approx(
+                split_diaphragm_volume(make_pattern("quiet"), -200.0)
+            )
+            both = split_diaphragm_volume(make_pattern("quiet", paralysis=side), np.array([-200.0, 200.0]))
+            np.testing.assert_allclose(np.transpose(both), [(-90.0, -110.0), (left, right)])
 
     def test_inspiration_fraction(self):
         volumes = LungVolumes.for_subject()

@@ -222,8 +222,8 @@ def test_soft_organs_stay_closed_and_uninverted(thorax, style, fraction):
 # With one hemidiaphragm paralysed, or all of a quiet breath on the diaphragm or on the rib cage, the fitted
 # triangulation still let a lung or heart triangle turn over at these fractions; the fold guards mend them
 # as they happen.
-_MENDED = {"paralysis left": ({"paralysis": "left"}, [-0.314, -0.194, -0.114, -0.074, -0.054]),
-           "paralysis right": ({"paralysis": "right"}, [-0.274, -0.194, -0.174]),
+_MENDED = {"paralysis left": ({"paralysis": "left"}, [-0.314, -0.274, -0.174]),
+           "paralysis right": ({"paralysis": "right"}, [-0.314, -0.274, -0.174]),
            "all diaphragm": ({"ribcage_share": 0.0}, [-0.314, -0.294, -0.274, 0.326, 0.406, 0.446]),
            "all rib cage": ({"ribcage_share": 1.0}, [-0.314, -0.294])}
 
@@ -423,7 +423,9 @@ def test_at_residual_volume_the_heart_takes_the_chest_wall_s_and_the_bronchi_s_i
     wall_in_heart, heart_in_wall = _wall_and_heart_overlap_mm(thorax)
     # Upright and supine the heart's lower front takes all of the imprint: faded out over twice the share of
     # the diaphragm's motion, the trachea and the cartilages stayed 2.9-3.0 mm inside it upright (1.6 mm now).
-    wall_limit = 2.0 if style in STYLES_THAT_HOLD.values() else 5.0
+    # With one side paralysed the domes below FRC once moved as the wound-up feedback drove them, and the
+    # wall reached 4.6 mm into the heart (right side paralysed); they now move as upright.
+    wall_limit = 2.0 if style in STYLES_THAT_HOLD.values() else 3.0
     for organ_id, depth in wall_in_heart.items():
         assert depth <= wall_limit, f"{organ_id}'s vertices are {depth:.1f} mm inside the heart"
     for organ_id, depth in heart_in_wall.items():
