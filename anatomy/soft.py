@@ -426,6 +426,18 @@ class DiaphragmCoupler:
         self.fold_guard = FoldGuard.build(self.organ.vertices, self.organ.faces, faces, movable,
                                           np.full(count, np.inf))
 
+    def roll_per_descent(self) -> np.ndarray:
+        """(2,) the tendon's roll, radians, per metre of the left and the right summit's descent, as
+        :meth:`tendon_pose` finds it below ``MAX_ROLL_RAD``."""
+        heights = -np.array([[1.0, 0.0], [0.0, 1.0], [0.5 * (1.0 - self.PITCH_SHARE)] * 2])
+        return np.linalg.solve(self._height_system(), heights)[2]
+
+    def _height_system(self) -> np.ndarray:
+        """(3, 3): the height changes of the two summits and the hinge, linear in (sink, pitch, roll) for small
+        angles: dz = sink + pitch (y - y_hinge) - roll (x - x_hinge)."""
+        points = np.array([self.apex["left"], self.apex["right"], self.hinge])
+        return np.column_stack([np.ones(3), points[:, 1] - self.hinge[1], -(points[:, 0] - self.hinge[0])])
+
     def tendon_pose(self, descent_left_m: float, descent_right_m: float, forward_m: float) -> RigidPose:
         """Rigid tendon pose that lowers each dome's summit by its side's amount (a paralysed side's is
         negative: it rises) while the tendon's front, held by the pericardium and the short sternal fibres,
@@ -440,10 +452,8 @@ class DiaphragmCoupler:
         borders against the dome (29 lung triangles folded at residual volume, most of them there; 3 with
         the tie). At TLC the xiphoid runs ahead (23 mm against the centre's 17) and the tie does nothing."""
         mean = 0.5 * (descent_left_m + descent_right_m)
-        points = np.array([self.apex["left"], self.apex["right"], self.hinge])
         wanted = -np.array([descent_left_m, descent_right_m, (1.0 - self.PITCH_SHARE) * mean])
-        # dz = sink + pitch (y - y_hinge) - roll (x - x_hinge), linear in (sink, pitch, roll).
-        system = np.column_stack([np.ones(3), points[:, 1] - self.hinge[1], -(points[:, 0] - self.hinge[0])])
+        system = self._height_system()
         sink, pitch, roll = np.linalg.solve(system, wanted)
         if abs(roll) > self.MAX_ROLL_RAD:
             # Held at the cap, the roll leaves the hinge's height to sink and pitch, and on inspiration that

@@ -211,6 +211,7 @@ class Thorax:
         self._positions: dict[str, np.ndarray] = {}
         self._poses: dict[str, RigidPose] = {}
         report("calibrating the diaphragm", 0.6)
+        self._roll_per_descent = self.diaphragm.roll_per_descent()
         self._calibrate()
         if fit_key and cached is None:
             if shipped is None:
@@ -483,11 +484,15 @@ class Thorax:
     def _diaphragm_reach_ml(self, sign: float) -> float:
         """The most diaphragmatic volume, of ``sign`` (+1 above FRC, -1 below), that still moves a dome the
         way it asks: past it every dome that moves with the diaphragm's part sits at ``MAX_DOME_DESCENT_M``,
-        and only a paralysed one, which moves against it, would go on."""
+        and only a paralysed one, which moves against it, would go on; or the tendon has tilted its most
+        (``DiaphragmCoupler.MAX_ROLL_RAD``), past which the paralysed summit, rising on, drags the healthy one
+        up with it (from 45.5 to 43.6 mm down between f = 0.143 and 0.2 with the left side paralysed)."""
         shares = patterns.split_diaphragm_volume(self.pattern, sign)
         areas = (self._tendon_area_ml_per_m["left"], self._tendon_area_ml_per_m["right"])
-        return max(MAX_DOME_DESCENT_M * area / (sign * share) for share, area in zip(shares, areas)
-                   if sign * share > 0)
+        reach = max(MAX_DOME_DESCENT_M * area / (sign * share) for share, area in zip(shares, areas)
+                    if sign * share > 0)
+        roll_per_ml = abs(float(self._roll_per_descent @ (np.array(shares) / np.array(areas))))
+        return min(reach, self.diaphragm.MAX_ROLL_RAD / roll_per_ml) if roll_per_ml > 0 else reach
 
     # ---------------------------------------------------------------------------------------------
     # Touch: a stylus denting the soft organs
@@ -638,7 +643,7 @@ class Thorax:
             # No wind-up past the domes' reach: the shortfall cannot be made up there, and with one side
             # paralysed more of it only moved the paralysed dome the wrong way. Wound up to both domes' full
             # descent, it drove that dome to its own 100 mm limit, and the left-paralysed lungs held 651 ml
-            # above FRC at f = 0.286 against 823 ml at f = 0.236 (now 594 against 550 ml, and 1,144 at TLC
+            # above FRC at f = 0.286 against 823 ml at f = 0.236 (now 646 against 602 ml, and 1,197 at TLC
             # against 895).
             asked = volume_above_frc_ml - self._rib_volume_ml(fraction)
             self._feedback_ml = min(max(self._feedback_ml, -self._diaphragm_reach_ml(-1.0) - asked),

@@ -489,12 +489,22 @@ def test_with_one_side_paralysed_the_lungs_hold_more_the_deeper_the_pose(thorax,
     # Wound up once the healthy dome was at its limit, the volume feedback drove the paralysed dome the wrong
     # way to its own: with the left side paralysed the lungs held 823 ml above FRC at f = 0.236 and 651 ml
     # at 0.286.
+    # Past the tendon's largest tilt the paralysed summit, still rising, dragged the healthy one up with it:
+    # from 45.5 mm down at f = 0.143 to 43.6 mm at 0.2, with the left side paralysed.
     thorax.set_pattern("quiet", paralysis=side)
-    volumes = []
-    for fraction in (-0.314, -0.2, -0.1, 0.0, 0.1, 0.236, 0.286, 0.4, 0.7, 1.0):
+    healthy = "right" if side == "left" else "left"
+    volumes, summits = [], []
+    for fraction in (-0.314, -0.2, -0.1, 0.0, 0.1, 0.143, 0.2, 0.236, 0.286, 0.4, 0.7, 1.0):
         thorax.set_inspiration(fraction)
         volumes.append(sum(signed_volume(thorax.positions(i), thorax.organs[i].faces) for i in LUNG_IDS))
+        readout = thorax.readouts()
+        if fraction >= 0.0:
+            summits.append((readout[f"diaphragm_excursion_{healthy}_mm"], readout[f"diaphragm_excursion_{side}_mm"]))
     assert np.all(np.diff(volumes) > 1e-6), np.round(1e6 * np.array(volumes))
+    healthy_mm, paralysed_mm = np.transpose(summits)
+    # (The ribs, lifting the costal margin toward TLC, lift the summits' muscle by half a millimetre.)
+    assert np.all(np.diff(healthy_mm) > -1.0), np.round(healthy_mm, 2)
+    assert np.all(np.diff(paralysed_mm) < 1.0), np.round(paralysed_mm, 2)
     thorax.set_pattern("quiet")
 
 
