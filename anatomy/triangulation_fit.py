@@ -296,9 +296,10 @@ def read_shipped_flips(path: Path, key: str) -> list[EdgeFlip] | None:
         return None
     lines = [line.split("#", 1)[0].strip() for line in path.read_text(encoding="utf-8").splitlines()]
     numbered = [(n, line) for n, line in enumerate(lines, start=1) if line]
-    if not numbered or numbered[0][1].split()[0] != _SHIPPED_HEADER or len(numbered[0][1].split()) != 2:
+    header = numbered[0][1].split() if numbered else []
+    if len(header) != 2 or header[0] != _SHIPPED_HEADER:
         raise ValueError(f"{path}: expected a first line '{_SHIPPED_HEADER} <key>' before the flips")
-    if numbered[0][1].split()[1] != key:
+    if header[1] != key:
         return None
     flips = []
     for n, line in numbered[1:]:
