@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.sparse import csr_matrix
+from scipy.spatial import cKDTree
 
 from chainmail import RIGID, Body, Material
 
@@ -21,7 +22,7 @@ from .cage import IDENTITY, RigidPose
 from .fold_guard import FoldGuard
 from .geometry.meshing import edges_of
 from .geometry.spatial import TriangleIndex
-from .harmonic import HarmonicBlend, RigidGroupBlend
+from .harmonic import HarmonicBlend, RigidGroupBlend, harmonic_solve
 from .organ import Organ
 from .pleural_slide import PleuralSlide
 from .rigid_rows import RigidRows
@@ -340,6 +341,34 @@ class DiaphragmCoupler:
     #: pushed across the margin's edge, and its sliver turned over from f = 0.17 to 0.27 with the right
     #: hemidiaphragm paralysed (no smoothing of the free vertex could turn it back).
     MARGIN_SNAP_M = 0.001
+    #: A dome's descent up to this bends the muscle about the margin, as a cone; past it the dome proper
+    #: (the ``dome`` vertex set) descends as a piston and the zone of apposition below it shortens, as the
+    #: lungs go down into the costophrenic recesses in a deep breath. Bent as a cone all the way, the
+    #: diaphragm gained 11.5 ml of lung per mm, and a held 3 L breath stopped at 2.1 L with the domes at
+    #: their 100 mm limit (2.36 L with the piston). A quiet breath (28 mm commanded at the summits) stays
+    #: a cone, so its tendon still moves the 1.5-2.1 cm measured in life.
+    CONE_DESCENT_M = 0.03
+    #: How much further the dome descends as a piston before the muscle bends as a cone again. The zone of
+    #: apposition is shortest (40-50 mm) beside the 7th-8th cartilages, and the piston takes it from its
+    #: top: allowed 45 mm, it left up to 15 of the muscle's triangles and 3 of the left lung's turned over
+    #: from f = 0.45 on, past what the fold guards mend.
+    PISTON_DESCENT_M = 0.03
+    #: Within the first of these distances of the tendon (at rest) the dome takes the tendon's whole piston
+    #: motion, swing and all; past the second only its vertical part, fading between. Straight down all
+    #: over, the dome beside the tendon lagged the tendon's pitch and bulged 1.6 mm into the heart at TLC;
+    #: swung all over, the skirt far behind the front hinge swung 10 mm into and off the chest wall.
+    PISTON_SWING_M = (0.02, 0.05)
+    #: The dome takes none of the piston within the first of these distances of the lungs' costal face (at
+    #: rest) and all of it past the second, so the costal band, which stays on the wall, is not sheared
+    #: against the lungs' base. Untapered, two right-lung triangles beside the spine, where the costal face
+    #: hangs below the dome's edge, turned over from f = 0.45 on; tapered over 4-18 mm, mending them drew
+    #: the costal vertices there 5.2 mm off the wall.
+    PISTON_INSET_M = (0.005, 0.03)
+    #: Within these distances of the crura the piston's share gives way to the tendon's own weight in the
+    #: cone's blend: the crura hold the muscle behind the tendon to the spine, and there is no zone of
+    #: apposition there to shorten. Without this 40-48 of the muscle's triangles there turned over before
+    #: the fold guard from f = 0.45 on, and mending them took a deep breath's p95 frame to 25 ms.
+    PISTON_CRURA_M = (0.04, 0.10)
 
     def __init__(self, organ: Organ, organs: Mapping[str, Organ], material: Material) -> None:
         self.organ = organ
@@ -386,6 +415,7 @@ class DiaphragmCoupler:
         self._rest_tendon = organ.vertices[tendon]
         self.blend = RigidGroupBlend.solve(organ.vertices, organ.faces, self.free,
                                            [tendon] + [indices for _, indices in rigid], self.loose)
+        self._piston_share, self._piston_swing = self._piston_fields(organ, organs)
         self.apex = {"left": np.asarray(organ.landmarks["dome_left_apex"], dtype=float),
                      "right": np.asarray(organ.landmarks["dome_right_apex"], dtype=float)}
         self.centre = np.asarray(organ.vertices[tendon], dtype=float).mean(axis=0)
@@ -397,6 +427,74 @@ class DiaphragmCoupler:
                                self.centre[2]])
         self.last_result = None
         self.fold_guard: FoldGuard | None = None
+
+    def _piston_fields(self, organ: Organ, organs: Mapping[str, Organ]) -> tuple[np.ndarray, np.ndarray]:
+        """(free,) the share of the dome's piston descent each free vertex takes, and (free,) how much of the
+        tendon's swing it takes with it (``PISTON_SWING_M``). The share is 1 on the dome proper (the ``dome``
+        vertex set), 0 on the margin and the ring of vertices beside it, and in between (the zone of
+        apposition) the harmonic field of the two, so the zone shortens evenly from its top. (With the ring
+        sliding down too, a lower-surface triangle on the margin 70 mm below the left dome turned over.) It is
+        then tapered near the lungs' costal face (``PISTON_INSET_M``) and the crura (``PISTON_CRURA_M``)."""
+        free = self.free
+        dome = np.setdiff1d(np.asarray(organ.vertex_sets.get("dome", []), dtype=np.int64), self.sponsors)
+        if not len(dome) or not len(free):
+            return np.zeros(len(free)), np.zeros(len(free))
+        edges = np.unique(np.sort(edges_of(organ.faces), axis=1), axis=0)
+        on_margin = np.zeros(len(organ.vertices), dtype=bool)
+        on_margin[np.setdiff1d(self.sponsors, self.tendon)] = True
+        beside = np.concatenate([edges[on_margin[edges[:, 0]], 1], edges[on_margin[edges[:, 1]], 0]])
+        beside = np.setdiff1d(np.setdiff1d(beside, self.sponsors), dome)
+        share = np.zeros(len(organ.vertices))
+        share[self.tendon] = share[dome] = 1.0
+        fixed = np.concatenate([self.sponsors, dome, beside])
+        between = np.setdiff1d(np.setdiff1d(free, dome), beside)
+        if len(between):
+            share[between] = harmonic_solve(organ.vertices, organ.faces, between, fixed,
+                                            share[fixed][:, None])[:, 0]
+        costal = [organs[i].vertices[organs[i].vertex_sets["costal"]] for i in ("lung_L", "lung_R")
+                  if i in organs and "costal" in organs[i].vertex_sets]
+        if costal:
+            from_costal = cKDTree(np.vstack(costal)).query(organ.vertices[free])[0]
+            low, high = self.PISTON_INSET_M
+            share[free] *= np.clip((from_costal - low) / (high - low), 0.0, 1.0)
+        crura = [indices for carrier, indices, _ in self.groups if organs[carrier].group == "spine"]
+        if crura:
+            tendon_weight = harmonic_solve(organ.vertices, organ.faces, free, self.sponsors,
+                                           np.isin(self.sponsors, self.tendon).astype(float)[:, None])[:, 0]
+            from_crura = cKDTree(organ.vertices[np.concatenate(crura)]).query(organ.vertices[free])[0]
+            low, high = self.PISTON_CRURA_M
+            piston_like = np.clip((from_crura - low) / (high - low), 0.0, 1.0)
+            share[free] = piston_like * share[free] + (1.0 - piston_like) * tendon_weight
+        near, far = self.PISTON_SWING_M
+        distance = cKDTree(organ.vertices[self.tendon]).query(organ.vertices[free])[0]
+        swing = np.clip((far - distance) / (far - near), 0.0, 1.0)
+        return share[free], swing
+
+    def carrier_poses(self, descent_left_m: float, descent_right_m: float,
+                      forward_m: float) -> tuple[RigidPose, RigidPose]:
+        """The tendon's pose (:meth:`tendon_pose`) and the part of it the muscle bends to as a cone, short of
+        the stretch each dome takes as a piston (:meth:`cone_share_m`); the same pose twice when no dome is
+        past ``CONE_DESCENT_M``."""
+        full = self.tendon_pose(descent_left_m, descent_right_m, forward_m)
+        if max(descent_left_m, descent_right_m) <= self.CONE_DESCENT_M:
+            return full, full
+        return full, self.tendon_pose(self.cone_share_m(descent_left_m), self.cone_share_m(descent_right_m),
+                                      forward_m)
+
+    @classmethod
+    def cone_share_m(cls, descent_m: float) -> float:
+        """The part of a dome's descent the muscle takes as a cone; the rest, up to ``PISTON_DESCENT_M``, is
+        the piston's."""
+        cone, piston = cls.CONE_DESCENT_M, cls.PISTON_DESCENT_M
+        return min(descent_m, cone) + max(descent_m - cone - piston, 0.0)
+
+    def _piston_motion(self, tendon: RigidPose, cone: RigidPose) -> np.ndarray:
+        """(free, 3) what the free vertices add to the cone's motion: their share of the tendon's motion past
+        ``cone``, its vertical part everywhere and its swing only near the tendon (``PISTON_SWING_M``)."""
+        rest = self._rest_free
+        extra = rest @ (tendon.rotation - cone.rotation).T + (tendon.translation - cone.translation)
+        extra[:, :2] *= self._piston_swing[:, None]
+        return extra * self._piston_share[:, None]
 
     def _snap_to_margin(self, members: dict[str, np.ndarray], tendon: np.ndarray) -> None:
         """Muscle vertices within ``MARGIN_SNAP_M`` of an attached one join its attachment (``members``,
@@ -477,8 +575,11 @@ class DiaphragmCoupler:
         return RigidPose(rotation, translation)
 
     def step(self, tendon: RigidPose, poses: Mapping[str, RigidPose], deformable: Mapping[str, np.ndarray],
-             presses=()):
+             presses=(), cone: RigidPose | None = None):
+        """One frame: ``tendon`` the tendon's pose, ``cone`` the part of it the muscle bends to about the
+        margin (:meth:`carrier_poses`; all of it when None); the dome takes the rest as a piston."""
         rest = self.organ.vertices
+        cone = tendon if cone is None else cone
         bone_poses = {carrier: poses.get(carrier, IDENTITY) for carrier in self.rigid_carriers}
         targets = np.empty((len(self.sponsors), 3))
         targets[:len(self.tendon)] = tendon.apply(self._rest_tendon)
@@ -489,9 +590,11 @@ class DiaphragmCoupler:
                 followed = follower.follow(deformable[carrier])
                 put_rows(targets, rows, followed)
                 loose_motion.append(followed - take_rows(rest, indices))
-        group_poses = [tendon] + [bone_poses[carrier] for carrier in self.rigid_carriers]
+        group_poses = [cone] + [bone_poses[carrier] for carrier in self.rigid_carriers]
         base = np.empty_like(rest)
         motion = self.blend.motion(group_poses, np.vstack(loose_motion) if loose_motion else np.zeros((0, 3)))
+        if cone is not tendon:
+            motion = motion + self._piston_motion(tendon, cone)
         put_rows(base, self.free, self._rest_free + motion)
         put_rows(base, self.sponsors, targets)
         if self.fold_guard is not None:

@@ -10,8 +10,9 @@ One frame (``advance``):
 3. Cartilages (one ChainMail body), then intercostal sheets (skinned between their ribs).
 4. The central tendon descends (tilting when one dome lags) by what the diaphragm must add to the rib
    cage's volume; the costal margin rides on the ribs and cartilages, the crura stay on T12; one
-   ChainMail deform moves the muscle between. The heart takes the motion of the diaphragm beneath it,
-   fully at its underside and less with height (``anatomy.heart_motion``).
+   ChainMail deform moves the muscle between (bent about the margin, but for a stretch of a deep breath
+   in which the dome descends as a piston into the recesses). The heart takes the motion of the
+   diaphragm beneath it, fully at its underside and less with height (``anatomy.heart_motion``).
 5. The lungs follow the inner chest wall, the diaphragm and the heart over their whole contact area; the
    heart takes their imprint where they reach into it, and below FRC the chest wall's and the bronchi's
    (``anatomy.heart_dent``).
@@ -474,12 +475,41 @@ class Thorax:
 
     def _dome_descents_m(self, volume_above_frc_ml: float, rib_fraction: float) -> tuple[float, float]:
         """The left and right domes' descents for this volume: the diaphragm's part of it, with the volume
-        feedback, over each side's calibrated area, within ``MAX_DOME_DESCENT_M``."""
+        feedback, over each side's calibrated areas (:meth:`_descent_m`), within ``MAX_DOME_DESCENT_M``."""
         needed = volume_above_frc_ml - self._rib_volume_ml(rib_fraction) + self._feedback_ml
         left, right = patterns.split_diaphragm_volume(self.pattern, needed)
-        cap = MAX_DOME_DESCENT_M
-        return (float(np.clip(left / self._tendon_area_ml_per_m["left"], -cap, cap)),
-                float(np.clip(right / self._tendon_area_ml_per_m["right"], -cap, cap)))
+        return self._descent_m("left", left), self._descent_m("right", right)
+
+    def _dome_stretches(self, side: str) -> list[tuple[float, float]]:
+        """(descent from, ml per m) of each stretch of a dome's descent above FRC: a cone, then the piston,
+        then a cone again (``DiaphragmCoupler.CONE_DESCENT_M`` and ``PISTON_DESCENT_M``)."""
+        cone = self._tendon_area_ml_per_m[side]
+        return [(0.0, cone), (self.diaphragm.CONE_DESCENT_M, self._piston_area_ml_per_m[side]),
+                (self.diaphragm.CONE_DESCENT_M + self.diaphragm.PISTON_DESCENT_M, cone)]
+
+    def _dome_volume_ml(self, side: str, descent_m: float) -> float:
+        """What a dome's descent adds to its side's lung (negative when it rises), by the calibrated areas."""
+        stretches = self._dome_stretches(side)
+        if descent_m <= 0.0:
+            return descent_m * stretches[0][1]
+        volume = 0.0
+        for (start, area), (end, _) in zip(stretches, stretches[1:] + [(np.inf, 0.0)]):
+            volume += area * max(min(descent_m, end) - start, 0.0)
+        return volume
+
+    def _descent_m(self, side: str, volume_ml: float) -> float:
+        """The dome descent that adds ``volume_ml`` to its side's lung (:meth:`_dome_volume_ml` inverted),
+        within ``MAX_DOME_DESCENT_M``."""
+        stretches = self._dome_stretches(side)
+        if volume_ml <= 0.0:
+            descent = volume_ml / stretches[0][1]
+        else:
+            for start, area in reversed(stretches):
+                before = self._dome_volume_ml(side, start)
+                if volume_ml >= before:
+                    descent = start + (volume_ml - before) / area
+                    break
+        return float(np.clip(descent, -MAX_DOME_DESCENT_M, MAX_DOME_DESCENT_M))
 
     def _diaphragm_reach_ml(self, sign: float) -> float:
         """The most diaphragmatic volume, of ``sign`` (+1 above FRC, -1 below), that still moves a dome the
@@ -488,11 +518,23 @@ class Thorax:
         (``DiaphragmCoupler.MAX_ROLL_RAD``), past which the paralysed summit, rising on, drags the healthy one
         up with it (from 45.5 to 43.6 mm down between f = 0.143 and 0.2 with the left side paralysed)."""
         shares = patterns.split_diaphragm_volume(self.pattern, sign)
-        areas = (self._tendon_area_ml_per_m["left"], self._tendon_area_ml_per_m["right"])
-        reach = max(MAX_DOME_DESCENT_M * area / (sign * share) for share, area in zip(shares, areas)
-                    if sign * share > 0)
-        roll_per_ml = abs(float(self._roll_per_descent @ (np.array(shares) / np.array(areas))))
-        return min(reach, self.diaphragm.MAX_ROLL_RAD / roll_per_ml) if roll_per_ml > 0 else reach
+        reach = max(abs(self._dome_volume_ml(side, sign * MAX_DOME_DESCENT_M)) / (sign * share)
+                    for side, share in zip(("left", "right"), shares) if sign * share > 0)
+
+        def roll(volume_ml: float) -> float:
+            descents = [self._descent_m(side, sign * share * volume_ml)
+                        for side, share in zip(("left", "right"), shares)]
+            return abs(float(self._roll_per_descent @ np.array(descents)))
+
+        if roll(reach) <= self.diaphragm.MAX_ROLL_RAD:
+            return reach
+        # The roll grows with the volume wherever it can reach the cap (the domes go opposite ways), and the
+        # descents are piecewise linear in it: bisected to well under a millilitre.
+        low, high = 0.0, reach
+        for _ in range(40):
+            middle = 0.5 * (low + high)
+            low, high = (middle, high) if roll(middle) <= self.diaphragm.MAX_ROLL_RAD else (low, middle)
+        return low
 
     # ---------------------------------------------------------------------------------------------
     # Touch: a stylus denting the soft organs
@@ -573,10 +615,11 @@ class Thorax:
         deformable = dict(guards["cartilages"].positions())
         deformable.update(self.sheets.positions(poses, deformable))
         xiphoid = self._xiphoid_centre
-        tendon = self.diaphragm.tendon_pose(descent_left_m, descent_right_m,
-                                            float(sternum.apply(xiphoid[None])[0, 1] - xiphoid[1]))
+        tendon, cone = self.diaphragm.carrier_poses(descent_left_m, descent_right_m,
+                                                    float(sternum.apply(xiphoid[None])[0, 1] - xiphoid[1]))
         presses = list(self._presses.values())
-        guards["diaphragm"].step(tendon, poses, deformable, [p for p in presses if p.organ_id == "diaphragm"])
+        guards["diaphragm"].step(tendon, poses, deformable, [p for p in presses if p.organ_id == "diaphragm"],
+                                 cone)
         deformable["diaphragm"] = guards["diaphragm"].positions()
         deformable["heart"] = self.heart.pose(self.organs["diaphragm"].vertices, deformable["diaphragm"])
         if self.heart_fold_guard is not None:
@@ -671,18 +714,30 @@ class Thorax:
     def _calibrate(self) -> None:
         self._rib_volume_per_fraction = 0.0
         self._tendon_area_ml_per_m = {"left": 1.0, "right": 1.0}
+        self._piston_area_ml_per_m = {"left": 1.0, "right": 1.0}
         fraction_probe = 0.5
         self._pose_frame(fraction_probe, 0.0, 0.0)
         self._refresh_positions()
         self._rib_volume_per_fraction = self._measured_above_frc_ml() / fraction_probe
-        descent_probe = 0.01
-        for side in ("left", "right"):
-            self._reset_bodies()
-            self._pose_frame(0.0, descent_probe if side == "left" else 0.0, descent_probe if side == "right" else 0.0)
-            self._refresh_positions()
+        # Each dome's area as a cone (a small descent from FRC) and as a piston (its whole stretch, beside the
+        # other dome held where the piston starts).
+        cone_m, piston_m = self.diaphragm.CONE_DESCENT_M, self.diaphragm.PISTON_DESCENT_M
+        for side, start_m, probe_m, areas in (("left", 0.0, 0.01, self._tendon_area_ml_per_m),
+                                               ("right", 0.0, 0.01, self._tendon_area_ml_per_m),
+                                               ("left", cone_m, piston_m, self._piston_area_ml_per_m),
+                                               ("right", cone_m, piston_m, self._piston_area_ml_per_m)):
             letter = "L" if side == "left" else "R"
-            gained = self._volumes_ml[letter] - self._rest_volume_ml[letter]
-            self._tendon_area_ml_per_m[side] = max(gained / descent_probe, 1e3)
+            volumes = []
+            for descent in (start_m, start_m + probe_m):
+                if descent == 0.0:
+                    volumes.append(self._rest_volume_ml[letter])
+                    continue
+                self._reset_bodies()
+                self._pose_frame(0.0, descent if side == "left" else start_m,
+                                 descent if side == "right" else start_m)
+                self._refresh_positions()
+                volumes.append(self._volumes_ml[letter])
+            areas[side] = max((volumes[1] - volumes[0]) / probe_m, 1e3)
         self._reset_bodies()
 
     def _reset_bodies(self) -> None:

@@ -15,8 +15,8 @@ from anatomy.geometry import build_geometry
 from anatomy.geometry.meshing import signed_volume
 from anatomy.geometry.spatial import TriangleIndex, winding_numbers
 from anatomy.rotations import rotation_vector
-from anatomy.soft import Combined
-from anatomy.thorax import LUNG_IDS, Thorax, build_thorax
+from anatomy.soft import Combined, DiaphragmCoupler
+from anatomy.thorax import DEFAULT_MATERIALS, LUNG_IDS, Thorax, build_thorax
 from anatomy.triangulation_fit import apply_flips, read_shipped_flips
 
 
@@ -84,6 +84,59 @@ def test_a_deep_breath_moves_the_tendon_more_than_5_cm(thorax):
     excursions = [thorax.readouts()["diaphragm_excursion_mm"] for _ in breathe(thorax, thorax.pattern.period_s, 1 / 30)]
     assert max(excursions) - min(excursions) > 50.0
     thorax.set_pattern("quiet")
+
+
+def test_a_deep_breath_takes_more_volume_as_the_dome_descends_as_a_piston(thorax):
+    # Bent about its margin as a cone all the way, the diaphragm left a held 3 L breath at 2,102 ml, with the
+    # domes at their 100 mm limit; for 30 mm of a deep breath the dome proper now descends as a piston.
+    thorax.set_pattern("deep")
+    thorax.set_inspiration(3000.0 / thorax.pattern.volumes.ic_ml)
+    assert lung_volume_ml(thorax) - thorax.readouts()["model_frc_volume_ml"] >= 2300.0
+    thorax.set_pattern("quiet")
+
+
+def test_past_the_cone_the_dome_proper_descends_with_the_tendon(thorax):
+    coupler = thorax.diaphragm
+    cone, piston = coupler.CONE_DESCENT_M, coupler.PISTON_DESCENT_M
+    descents = (-0.04, 0.0, cone, cone + piston / 2, cone + piston, cone + piston + 0.01)
+    assert [coupler.cone_share_m(d) for d in descents] == pytest.approx(
+        [-0.04, 0.0, cone, cone, cone, cone + 0.01])
+    organ = thorax.organs["diaphragm"]
+    share = np.full(len(organ.vertices), np.nan)
+    share[coupler.free] = coupler._piston_share
+    assert 0.0 <= np.nanmin(share) and np.nanmax(share) <= 1.0
+    # Most of the dome proper takes at least half the piston and much of it all (less near the lungs' costal
+    # face and the crura); the ring beside the costal margin none (beside the crura it is the cone's own).
+    dome = np.setdiff1d(organ.vertex_sets["dome"], coupler.sponsors)
+    assert len(dome) > 1000 and np.mean(share[dome] >= 0.5) > 0.6 and np.mean(share[dome] == 1.0) > 0.25
+    margin = np.setdiff1d(coupler.sponsors, coupler.tendon)
+    costal_margin = np.concatenate([indices for carrier, indices, _ in coupler.groups
+                                    if thorax.organs[carrier].group != "spine"])
+    edges = np.vstack([organ.faces[:, [0, 1]], organ.faces[:, [1, 2]], organ.faces[:, [2, 0]]])
+    beside = np.setdiff1d(edges[np.isin(edges[:, 0], costal_margin), 1], coupler.sponsors)
+    assert len(beside) > 100 and np.mean(share[beside] == 0.0) > 0.7 and (share[beside] <= 0.05).all()
+    # Within the cone's stretch the muscle bends to the whole tendon pose; in the piston's, to a pose short of
+    # it, and the dome proper makes up the difference: each of its vertices sinks, past where the cone
+    # alone would put it, by as much as the tendon's pose sinks that point past the cone's.
+    same_full, same_cone = coupler.carrier_poses(cone, cone, 0.0)
+    assert same_cone is same_full
+    tendon, cone_pose = coupler.carrier_poses(cone + piston, cone + piston, 0.0)
+    assert tendon.translation[2] < cone_pose.translation[2] - 0.01
+    # A coupler of its own, so the model's stays as it is.
+    fresh = DiaphragmCoupler(organ, thorax.organs, DEFAULT_MATERIALS["diaphragm"])
+    deformable = {carrier: thorax.organs[carrier].vertices
+                  for carrier, _, follower in fresh.groups if follower is not None}
+    fresh.step(cone_pose, {}, deformable)
+    as_cone = fresh.base.copy()
+    fresh.step(tendon, {}, deformable, cone=cone_pose)
+    whole = np.flatnonzero(share == 1.0)
+    rest = organ.vertices[whole]
+    np.testing.assert_allclose(fresh.base[whole, 2] - as_cone[whole, 2],
+                               tendon.apply(rest)[:, 2] - cone_pose.apply(rest)[:, 2], rtol=0, atol=1e-9)
+    sunk = as_cone[whole, 2] - fresh.base[whole, 2]
+    assert np.median(sunk) > 0.5 * piston
+    # The margin stays on its carriers whatever the piston does.
+    np.testing.assert_array_equal(fresh.base[margin], as_cone[margin])
 
 
 def _inner_wall(thorax: Thorax) -> TriangleIndex:

@@ -15,7 +15,8 @@ Shape, per azimuth theta around a vertical axis through the middle of the lower 
 
 The upper (thoracic) surface is a polar disc mesh mapped onto these profiles; the lower surface
 is the upper one moved ``THICKNESS_MM`` along its inward normal, and a rim strip closes the slab.
-Vertex set ``thoracic_surface`` lists the upper surface's vertices.
+Vertex set ``thoracic_surface`` lists the upper surface's vertices; ``dome`` the slab inside the contact
+line (the rest, between C and P, is the zone of apposition).
 """
 
 from __future__ import annotations
@@ -171,6 +172,7 @@ def build_diaphragm(plan: BodyPlan, wall: ChestWall, ribs: dict[str, SweptPart],
         "muscle": np.nonzero(~tendon)[0],
         "rim": rim_all,
         "thoracic_surface": np.nonzero(upper_mask)[0],
+        "dome": _dome_vertices(per_vertex["in_dome"], per_vertex["partner"]),
     }
     dome_apex = {}
     dome = np.nonzero(per_vertex["in_dome"])[0]
@@ -181,6 +183,13 @@ def build_diaphragm(plan: BodyPlan, wall: ChestWall, ribs: dict[str, SweptPart],
     return DiaphragmGeometry(vertices, faces, vertex_sets, attachments, region.astype(np.int16),
                              faces[upper_mask[faces].all(axis=1)], axis_xy, dome_apex,
                              np.array([*tendon_centre, z_tendon]))
+
+
+def _dome_vertices(in_dome: np.ndarray, partner: np.ndarray) -> np.ndarray:
+    """The dome proper, inside the contact line, through the slab's thickness: each upper vertex on it
+    and the lower vertex beneath (``partner``, -1 where the repair removed it)."""
+    below = partner[in_dome]
+    return np.union1d(np.nonzero(in_dome)[0], below[below >= 0])
 
 
 def _contact_points(wall: ChestWall, joint: np.ndarray, spine_front: float, s: float) -> np.ndarray:
