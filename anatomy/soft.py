@@ -345,7 +345,7 @@ class DiaphragmCoupler:
     #: (the ``dome`` vertex set) descends as a piston and the zone of apposition below it shortens, as the
     #: lungs go down into the costophrenic recesses in a deep breath. Bent as a cone all the way, the
     #: diaphragm gained 11.5 ml of lung per mm, and a held 3 L breath stopped at 2.1 L with the domes at
-    #: their 100 mm limit (2.36 L with the piston). A quiet breath (28 mm commanded at the summits) stays
+    #: their 100 mm limit (2.32 L with the piston). A quiet breath (28 mm commanded at the summits) stays
     #: a cone, so its tendon still moves the 1.5-2.1 cm measured in life.
     CONE_DESCENT_M = 0.03
     #: How much further the dome descends as a piston before the muscle bends as a cone again. The zone of
@@ -367,8 +367,9 @@ class DiaphragmCoupler:
     #: Within these distances of the crura the piston's share gives way to the tendon's own weight in the
     #: cone's blend: the crura hold the muscle behind the tendon to the spine, and there is no zone of
     #: apposition there to shorten. Without this 40-48 of the muscle's triangles there turned over before
-    #: the fold guard from f = 0.45 on, and mending them took a deep breath's p95 frame to 25 ms.
-    PISTON_CRURA_M = (0.04, 0.10)
+    #: the fold guard from f = 0.45 on, and mending them took a deep breath's p95 frame to 25 ms; over
+    #: 40-100 mm, 14-17 still did (15 ms); over these, 0-3 (9.4 ms, as with no piston), for 30 ml less.
+    PISTON_CRURA_M = (0.05, 0.12)
 
     def __init__(self, organ: Organ, organs: Mapping[str, Organ], material: Material) -> None:
         self.organ = organ
