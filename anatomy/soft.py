@@ -350,8 +350,9 @@ class DiaphragmCoupler:
     CONE_DESCENT_M = 0.03
     #: How much further the dome descends as a piston before the muscle bends as a cone again. The zone of
     #: apposition is shortest (40-50 mm) beside the 7th-8th cartilages, and the piston takes it from its
-    #: top: allowed 45 mm, it left up to 15 of the muscle's triangles and 3 of the left lung's turned over
-    #: from f = 0.45 on, past what the fold guards mend.
+    #: top. Allowed 40 or 45 mm (2.46 or 2.51 L at a held 3 L breath, before the taper by the crura), the
+    #: fold guard drew the right lung's costal vertices beside the spine 5.2-5.4 mm off the wall, past the
+    #: 5 mm the contact allows, and 46-56 of the muscle's triangles turned over before it.
     PISTON_DESCENT_M = 0.03
     #: Within the first of these distances of the tendon (at rest) the dome takes the tendon's whole piston
     #: motion, swing and all; past the second only its vertical part, fading between. Straight down all
