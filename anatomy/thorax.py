@@ -480,43 +480,35 @@ class Thorax:
         left, right = patterns.split_diaphragm_volume(self.pattern, needed)
         return self._descent_m("left", left), self._descent_m("right", right)
 
-    def _dome_stretches(self, side: str) -> list[tuple[float, float]]:
-        """(descent from, ml per m) of each stretch of a dome's descent above FRC: a cone, then the piston,
-        then a cone again (``DiaphragmCoupler.CONE_DESCENT_M`` and ``PISTON_DESCENT_M``)."""
-        cone = self._tendon_area_ml_per_m[side]
-        return [(0.0, cone), (self.diaphragm.CONE_DESCENT_M, self._piston_area_ml_per_m[side]),
-                (self.diaphragm.CONE_DESCENT_M + self.diaphragm.PISTON_DESCENT_M, cone)]
-
     def _dome_volume_ml(self, side: str, descent_m: float) -> float:
         """What a dome's descent adds to its side's lung (negative when it rises), by the calibrated areas."""
-        stretches = self._dome_stretches(side)
         if descent_m <= 0.0:
-            return descent_m * stretches[0][1]
-        volume = 0.0
-        for (start, area), (end, _) in zip(stretches, stretches[1:] + [(np.inf, 0.0)]):
-            volume += area * max(min(descent_m, end) - start, 0.0)
-        return volume
+            return descent_m * self._tendon_area_ml_per_m[side]
+        descents, volumes = self._dome_curves[side]
+        return float(np.interp(descent_m, descents, volumes))
 
     def _descent_m(self, side: str, volume_ml: float) -> float:
         """The dome descent that adds ``volume_ml`` to its side's lung (:meth:`_dome_volume_ml` inverted),
         within ``MAX_DOME_DESCENT_M``."""
-        stretches = self._dome_stretches(side)
         if volume_ml <= 0.0:
-            descent = volume_ml / stretches[0][1]
-        else:
-            for start, area in reversed(stretches):
-                before = self._dome_volume_ml(side, start)
-                if volume_ml >= before:
-                    descent = start + (volume_ml - before) / area
-                    break
-        return float(np.clip(descent, -MAX_DOME_DESCENT_M, MAX_DOME_DESCENT_M))
+            return float(max(volume_ml / self._tendon_area_ml_per_m[side], -MAX_DOME_DESCENT_M))
+        descents, volumes = self._dome_curves[side]
+        return float(np.interp(volume_ml, volumes, descents))
 
     def _diaphragm_reach_ml(self, sign: float) -> float:
         """The most diaphragmatic volume, of ``sign`` (+1 above FRC, -1 below), that still moves a dome the
         way it asks: past it every dome that moves with the diaphragm's part sits at ``MAX_DOME_DESCENT_M``,
         and only a paralysed one, which moves against it, would go on; or the tendon has tilted its most
         (``DiaphragmCoupler.MAX_ROLL_RAD``), past which the paralysed summit, rising on, drags the healthy one
-        up with it (from 45.5 to 43.6 mm down between f = 0.143 and 0.2 with the left side paralysed)."""
+        up with it (from 45.5 to 43.6 mm down between f = 0.143 and 0.2 with the left side paralysed).
+        Found once per pattern: with one side paralysed the search took 0.65 ms of every frame."""
+        pattern, reach = self._reach_ml.get(sign, (None, 0.0))
+        if pattern is not self.pattern:
+            reach = self._search_reach_ml(sign)
+            self._reach_ml[sign] = (self.pattern, reach)
+        return reach
+
+    def _search_reach_ml(self, sign: float) -> float:
         shares = patterns.split_diaphragm_volume(self.pattern, sign)
         reach = max(abs(self._dome_volume_ml(side, sign * MAX_DOME_DESCENT_M)) / (sign * share)
                     for side, share in zip(("left", "right"), shares) if sign * share > 0)
@@ -739,6 +731,15 @@ class Thorax:
                 volumes.append(self._volumes_ml[letter])
             areas[side] = max((volumes[1] - volumes[0]) / probe_m, 1e3)
         self._reset_bodies()
+        # Above FRC each dome's volume is piecewise linear in its descent: a cone, the piston, a cone again,
+        # up to MAX_DOME_DESCENT_M.
+        self._dome_curves = {}
+        for side in ("left", "right"):
+            cone, piston = self._tendon_area_ml_per_m[side], self._piston_area_ml_per_m[side]
+            descents = np.minimum([0.0, cone_m, cone_m + piston_m, MAX_DOME_DESCENT_M], MAX_DOME_DESCENT_M)
+            slopes = np.array([cone, piston, cone])
+            self._dome_curves[side] = (descents, np.concatenate([[0.0], np.cumsum(slopes * np.diff(descents))]))
+        self._reach_ml = {}
 
     def _reset_bodies(self) -> None:
         for guard in self._guards.values():
