@@ -256,3 +256,11 @@ class RigidGroupBlend:
         if len(self.loose_rows):
             out = out + self.loose_weights(loose_motion[self.loose_rows])
         return out
+
+    def group_weight(self, group: int) -> np.ndarray:
+        """(free,) each free vertex's weight on one group (in the order solved): the harmonic field that is 1
+        on that group's sponsors and 0 on every other sponsor."""
+        groups = self.moments.shape[1] // 4
+        if not 0 <= group < groups:
+            raise ValueError(f"group: expected 0..{groups - 1}, got {group}")
+        return self.moments.toarray()[:, 4 * group + 3]

@@ -461,8 +461,7 @@ class DiaphragmCoupler:
             share[free] *= np.clip((from_costal - low) / (high - low), 0.0, 1.0)
         crura = [indices for carrier, indices, _ in self.groups if organs[carrier].group == "spine"]
         if crura:
-            tendon_weight = harmonic_solve(organ.vertices, organ.faces, free, self.sponsors,
-                                           np.isin(self.sponsors, self.tendon).astype(float)[:, None])[:, 0]
+            tendon_weight = self.blend.group_weight(0)
             from_crura = cKDTree(organ.vertices[np.concatenate(crura)]).query(organ.vertices[free])[0]
             low, high = self.PISTON_CRURA_M
             piston_like = np.clip((from_crura - low) / (high - low), 0.0, 1.0)

@@ -100,6 +100,19 @@ def test_the_rigid_group_form_equals_dense_weights_on_the_sponsors_motion():
     np.testing.assert_allclose(blend.motion(poses, loose_motion), dense, atol=1e-12)
 
 
+def test_a_groups_weight_is_the_harmonic_field_of_its_sponsors_alone():
+    rest, faces, free, left, right = _sheet()
+    loose = right[:5]
+    right = right[5:]
+    blend = RigidGroupBlend.solve(rest, faces, free, [left, right], loose)
+    sponsors = np.concatenate([left, right, loose])
+    for group, members in enumerate((left, right)):
+        alone = harmonic_solve(rest, faces, free, sponsors, np.isin(sponsors, members).astype(float)[:, None])
+        np.testing.assert_allclose(blend.group_weight(group), alone[:, 0], rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match=r"group: expected 0\.\.1, got 2"):
+        blend.group_weight(2)
+
+
 def _assert_neighbour_mean(rest, faces, field, free, vertical_gain: float = 0.0) -> None:
     """Each free value of ``field`` (N, k) is the mean of its neighbours' weighted by the edges'
     conductances, (1 + vertical_gain cos²) / length, written out here independently of the solver."""
