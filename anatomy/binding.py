@@ -66,7 +66,13 @@ class SurfaceBinding:
     def bind(points: np.ndarray, space: CarrierSpace, rest: np.ndarray, max_distance: float) -> SurfaceBinding:
         """Bind ``points`` (P, 3) to the closest triangles of ``space`` at its rest positions ``rest``."""
         index = TriangleIndex(rest, space.faces, cell=max(max_distance, 1e-9))
-        distance, closest, face = index.closest(points, max_distance)
+        return SurfaceBinding.from_closest(points, space, rest, *index.closest(points, max_distance), max_distance)
+
+    @staticmethod
+    def from_closest(points: np.ndarray, space: CarrierSpace, rest: np.ndarray, distance: np.ndarray,
+                     closest: np.ndarray, face: np.ndarray, max_distance: float) -> SurfaceBinding:
+        """:meth:`bind` from a closest-triangle query already made (``TriangleIndex.closest`` or
+        ``closest_far`` over ``space.faces`` at ``rest``)."""
         if (face < 0).any():
             missing = int(np.flatnonzero(face < 0)[0])
             raise ValueError(f"point {missing} at {points[missing].tolist()} has no carrier surface within "

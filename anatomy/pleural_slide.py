@@ -30,6 +30,9 @@ from .harmonic import harmonic_solve
 
 __all__ = ["PleuralSlide"]
 
+#: Path samples are first looked for this near the wall, and only those not found within the whole reach.
+NEAR_M = 0.004
+
 
 @dataclass(frozen=True)
 class PleuralSlide:
@@ -70,16 +73,23 @@ class PleuralSlide:
         direction = _uphill(rest, faces, edges, floor, np.setdiff1d(apex, floor))
         samples = int(np.ceil(longest_m / step_m)) + 1
         points = _paths(rest, faces, direction, rest[band], step_m, samples)
+        # Nearly every sample lies within a few millimetres of the wall: searching the whole reach for all
+        # of the lungs' 44,000 samples, twice, took 5 s.
         index = TriangleIndex(wall_rest, wall.faces, cell=reach_m)
-        _, _, face = index.closest(points.reshape(-1, 3), reach_m)
-        within = (face >= 0).reshape(len(band), samples)
+        found = index.closest(points.reshape(-1, 3), min(reach_m, NEAR_M))
+        far = np.flatnonzero(found[2] < 0)
+        for part, further in zip(found, index.closest(points.reshape(-1, 3)[far], reach_m)):
+            part[far] = further
+        within = (found[2] >= 0).reshape(len(band), samples)
         if not within[:, 0].all():
             raise ValueError("a band vertex has no wall within reach at rest")
         # A path ends at its last sample within reach of the wall; later samples repeat it.
         longest = np.where(within.all(axis=1), samples - 1, np.argmin(within, axis=1) - 1).astype(np.int64)
         clipped = np.minimum(np.arange(samples)[None, :], longest[:, None])
         points = np.ascontiguousarray(np.take_along_axis(points, clipped[:, :, None], axis=1))
-        binding = SurfaceBinding.bind(points.reshape(-1, 3), wall, wall_rest, reach_m)
+        kept = (np.arange(len(band))[:, None] * samples + clipped).ravel()
+        binding = SurfaceBinding.from_closest(points.reshape(-1, 3), wall, wall_rest,
+                                              *(part[kept] for part in found), reach_m)
         return PleuralSlide(band, source[band].astype(np.int64), 1.0 - distance[band] / band_m, float(step_m),
                             points, longest, binding.corners.reshape(len(band), samples, 3),
                             binding.weights.reshape(len(band), samples, 3),

@@ -184,3 +184,21 @@ def test_wrong_shapes_are_refused_before_any_kernel(scene):
     with pytest.raises(ValueError, match=r"band and floor rows overlap"):
         PleuralSlide.build(rest, faces, floor, floor, np.array([0]), wall, wall_rest, 0.02, BAND, STEP, LONGEST,
                            (-0.01, 0.01))
+
+
+def test_samples_beyond_the_near_search_are_bound_as_closely_as_those_within_it(scene):
+    # A wall 6 mm out, past the first, near search (pleural_slide.NEAR_M): every sample is found by the
+    # search over the whole reach, and bound exactly as a binding of the same points would be.
+    rest, faces, floor, _, _, _ = scene
+    shell = trimesh.creation.icosphere(subdivisions=4, radius=RADIUS * 1.06)
+    far_rest = np.asarray(shell.vertices, dtype=float)
+    far_wall = CarrierSpace.of(["wall"], {"wall": far_rest}, {"wall": np.asarray(shell.faces)})
+    band = np.setdiff1d(np.flatnonzero(rest[:, 2] < -0.03), floor)
+    glide = PleuralSlide.build(rest, faces, band, floor, np.flatnonzero(rest[:, 2] > 0.095), far_wall, far_rest,
+                               0.02, BAND, STEP, LONGEST, (-0.01, 0.01))
+    assert np.abs(glide.offset).min() > 0.005, "the samples lie beyond the near search"
+    samples = glide.points.reshape(-1, 3)
+    expected = SurfaceBinding.bind(samples, far_wall, far_rest, 0.02)
+    np.testing.assert_array_equal(glide.corners.reshape(-1, 3), expected.corners)
+    np.testing.assert_allclose(glide.weights.reshape(-1, 3), expected.weights, atol=1e-15)
+    np.testing.assert_allclose(glide.offset.ravel(), expected.offset, atol=1e-15)
