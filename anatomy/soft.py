@@ -361,10 +361,18 @@ class DiaphragmCoupler:
     PISTON_SWING_M = (0.02, 0.05)
     #: The dome takes none of the piston within the first of these distances of the lungs' costal face (at
     #: rest) and all of it past the second, so the costal band, which stays on the wall, is not sheared
-    #: against the lungs' base. Untapered, two right-lung triangles beside the spine, where the costal face
-    #: hangs below the dome's edge, turned over from f = 0.45 on; tapered over 4-18 mm, mending them drew
-    #: the costal vertices there 5.2 mm off the wall.
-    PISTON_INSET_M = (0.005, 0.03)
+    #: against the lungs' base. The band slides down the wall with the piston (``PleuralSlide``), but its
+    #: paths down end within 4-12 mm near the base, where the lower cage steps in under the ribs. Untapered,
+    #: two right-lung triangles beside the spine, where the costal face hangs below the dome's edge, turned
+    #: over from f = 0.45 on; without the slide a taper over 4-18 mm drew the costal vertices there 5.2 mm
+    #: off the wall; with it, over 3-12 mm, one triangle of each lung turned over from f = 0.45 on.
+    PISTON_INSET_M = (0.004, 0.018)
+    #: ... and none within the first of these of the costal vertices by the lungs' base whose paths down
+    #: the wall end within a quarter of their share of the piston (``LungCoupler.held_costal_points``),
+    #: all of it past the second. Without this, beside the spine, one right-lung triangle whose costal
+    #: corners could slide 6 mm was mended in 290 of a deep breath's 690 frames, 208 times taking over
+    #: 2 ms (up to 9 ms); with it, in 180 frames, none over 2 ms, for 25 ml less at a held 3 L breath.
+    PISTON_HELD_M = (0.005, 0.02)
     #: Within these distances of the crura the piston's share gives way to the tendon's own weight in the
     #: cone's blend: the crura hold the muscle behind the tendon to the spine, and there is no zone of
     #: apposition there to shorten. Without this 40-48 of the muscle's triangles there turned over before
@@ -418,6 +426,8 @@ class DiaphragmCoupler:
         self.blend = RigidGroupBlend.solve(organ.vertices, organ.faces, self.free,
                                            [tendon] + [indices for _, indices in rigid], self.loose)
         self._piston_share, self._piston_swing = self._piston_fields(organ, organs)
+        self._unheld_share = self._piston_share
+        self._last_piston: tuple[RigidPose, RigidPose, np.ndarray] | None = None
         self.apex = {"left": np.asarray(organ.landmarks["dome_left_apex"], dtype=float),
                      "right": np.asarray(organ.landmarks["dome_right_apex"], dtype=float)}
         self.centre = np.asarray(organ.vertices[tendon], dtype=float).mean(axis=0)
@@ -429,6 +439,19 @@ class DiaphragmCoupler:
                                self.centre[2]])
         self.last_result = None
         self.fold_guard: FoldGuard | None = None
+
+    def hold_piston_near(self, points: np.ndarray) -> None:
+        """Taper the piston's share further near these rest positions (``PISTON_HELD_M``): the lungs'
+        costal vertices by their base that can slide only a little way down the wall
+        (``LungCoupler.held_costal_points``). Replaces the last such taper."""
+        points = np.asarray(points, dtype=float)
+        if points.ndim != 2 or points.shape[1] != 3 or not np.isfinite(points).all():
+            raise ValueError(f"points: expected finite (N, 3) positions, got shape {points.shape}")
+        self._piston_share = self._unheld_share
+        if len(points) and len(self.free):
+            distance = cKDTree(points).query(self.organ.vertices[self.free])[0]
+            low, high = self.PISTON_HELD_M
+            self._piston_share = self._unheld_share * np.clip((distance - low) / (high - low), 0.0, 1.0)
 
     def _piston_fields(self, organ: Organ, organs: Mapping[str, Organ]) -> tuple[np.ndarray, np.ndarray]:
         """(free,) the share of the dome's piston descent each free vertex takes, and (free,) how much of the
@@ -496,6 +519,17 @@ class DiaphragmCoupler:
         extra = rest @ (tendon.rotation - cone.rotation).T + (tendon.translation - cone.translation)
         extra[:, :2] *= self._piston_swing[:, None]
         return extra * self._piston_share[:, None]
+
+    def piston_drop(self, tendon: RigidPose, cone: RigidPose) -> np.ndarray:
+        """(N,) how far each vertex sinks in the piston stretch (:meth:`_piston_motion`'s vertical part,
+        positive down): what the lungs' costal band slides down the wall with (``PleuralSlide``)."""
+        drop = np.zeros(len(self.organ.vertices))
+        if cone is not tendon:
+            last = self._last_piston
+            extra = last[2] if last is not None and last[0] is tendon and last[1] is cone else \
+                self._piston_motion(tendon, cone)
+            drop[self.free] = -extra[:, 2]
+        return drop
 
     def _snap_to_margin(self, members: dict[str, np.ndarray], tendon: np.ndarray) -> None:
         """Muscle vertices within ``MARGIN_SNAP_M`` of an attached one join its attachment (``members``,
@@ -595,7 +629,9 @@ class DiaphragmCoupler:
         base = np.empty_like(rest)
         motion = self.blend.motion(group_poses, np.vstack(loose_motion) if loose_motion else np.zeros((0, 3)))
         if cone is not tendon:
-            motion = motion + self._piston_motion(tendon, cone)
+            # Kept for piston_drop, which the lungs read with the same two poses this frame.
+            self._last_piston = (tendon, cone, self._piston_motion(tendon, cone))
+            motion = motion + self._last_piston[2]
         put_rows(base, self.free, self._rest_free + motion)
         put_rows(base, self.sponsors, targets)
         if self.fold_guard is not None:
@@ -613,9 +649,9 @@ class LungCoupler:
     diaphragm and their faces on the heart to the heart (the "floor" carrier space holds the diaphragm
     and the heart); the hila and the mediastinal faces away from the heart stay anchored. Above the
     base, a band of the costal face glides up the pleura as the dome rises (:class:`PleuralSlide`), out
-    of the costophrenic recess. What lies between (the borders, a band around the face on the heart, the
-    lowest strip of the mediastinal face) is carried by the harmonic blend of the sponsors' motion
-    (:class:`HarmonicBlend`); ChainMail measures from that carrier, so a stylus dent stays within the
+    of the costophrenic recess, and down it as the dome proper sinks as a piston. What lies between (the
+    borders, a band around the face on the heart, the lowest strip of the mediastinal face) is carried by
+    the harmonic blend of the sponsors' motion (:class:`HarmonicBlend`); ChainMail measures from that carrier, so a stylus dent stays within the
     lung's limits and relaxes back to it."""
 
     #: The lowest strip of each mediastinal face (above the lung's diaphragmatic face) is left free.
@@ -631,6 +667,9 @@ class LungCoupler:
     #: Spacing of the glide paths' samples, and the farthest a vertex glides (the dome rises 45 mm).
     GLIDE_STEP_M = 0.002
     GLIDE_LONGEST_M = 0.06
+    #: Band vertices whose paths down end within this part of their share (their taper) of the piston's
+    #: descent hold the piston back near them (``DiaphragmCoupler.PISTON_HELD_M``).
+    HELD_SHARE = 0.25
     #: The free regions' blend conducts this much more along the vertical (see :func:`harmonic_solve`): the
     #: dome pushes the lung's face on the heart up as a column, where an even blend let the almost still
     #: costal borders around that face pin it, and its lowest rows overtook the rows above.
@@ -694,6 +733,11 @@ class LungCoupler:
         # The diaphragmatic face and the face on the heart both ride the floor space (diaphragm and heart).
         self.on_floor = np.concatenate([diaphragmatic, on_heart])
         self.floor_binding = SurfaceBinding.bind(rest[self.on_floor], floor, floor_rest, reach_m)
+        # The glide's sources are diaphragmatic rows, bound to the floor like the rest of that face.
+        self._floor_count = len(floor_rest)
+        at_source = np.searchsorted(diaphragmatic, self.glide.source)
+        self._source_corners = self.floor_binding.corners[at_source]
+        self._source_weights = self.floor_binding.weights[at_source]
         everything = np.concatenate([costal, diaphragmatic, on_heart, fixed])
         self._order = np.argsort(everything, kind="stable")
         self.sponsors = everything[self._order]
@@ -709,6 +753,13 @@ class LungCoupler:
         self._deform = PressedDeform(self.body, self.mesh, material)
         self.last_result = None
         self.fold_guard: FoldGuard | None = None
+
+    def held_costal_points(self, descent_m: float) -> np.ndarray:
+        """Rest positions of the gliding band's vertices that cannot slide down the wall ``HELD_SHARE`` of
+        their share (their taper) of ``descent_m``: the diaphragm's piston is held back near them."""
+        glide = self.glide
+        held = glide.down.longest * glide.step_m < self.HELD_SHARE * glide.taper * descent_m - 1e-12
+        return self.mesh.vertices[glide.rows[held]]
 
     def watch_folds(self, faces: np.ndarray) -> None:
         """Mend, every frame, any of ``faces`` (of the combined mesh) that turns over
@@ -726,16 +777,29 @@ class LungCoupler:
         """The wall carrier rows a step reads: the costal bindings' corners and the glide paths'."""
         return np.union1d(self.costal_binding.corners.ravel(), self.glide.wall_rows)
 
-    def targets(self, wall_positions: np.ndarray, floor_positions: np.ndarray) -> np.ndarray:
-        """Every sponsor's place (in ``sponsors`` order), the gliding band slid up its paths."""
+    def targets(self, wall_positions: np.ndarray, floor_positions: np.ndarray,
+                floor_drop: np.ndarray | None = None) -> np.ndarray:
+        """Every sponsor's place (in ``sponsors`` order), the gliding band slid along its paths."""
         pose = self.mesh.vertices.copy()
         put_rows(pose, self.costal, self.costal_binding.follow(wall_positions))
         put_rows(pose, self.on_floor, self.floor_binding.follow(floor_positions))
-        self.last_glide = self.glide.place(pose, self.mesh.vertices, wall_positions)
+        self.last_glide = self.glide.place(pose, self.mesh.vertices, wall_positions,
+                                           None if floor_drop is None else self._source_drop(floor_drop))
         return take_rows(pose, self.sponsors)
 
-    def step(self, wall_positions: np.ndarray, floor_positions: np.ndarray, presses=()) -> None:
-        targets = self.targets(wall_positions, floor_positions)
+    def _source_drop(self, floor_drop: np.ndarray) -> np.ndarray:
+        """(B,) the piston drop under each glide row's source, from the floor space's (one per vertex)."""
+        drop = np.asarray(floor_drop, dtype=np.float64)
+        if drop.shape != (self._floor_count,) or not np.isfinite(drop).all():
+            raise ValueError(f"floor_drop: expected {self._floor_count} finite values (one per floor vertex), "
+                             f"got shape {drop.shape}")
+        return np.einsum("ij,ij->i", drop[self._source_corners], self._source_weights)
+
+    def step(self, wall_positions: np.ndarray, floor_positions: np.ndarray, presses=(),
+             floor_drop: np.ndarray | None = None) -> None:
+        """``floor_drop``: (floor vertices,) the piston drop of each (``DiaphragmCoupler.piston_drop``, 0 on
+        the heart), which the costal band slides down with; None when no dome is in its piston stretch."""
+        targets = self.targets(wall_positions, floor_positions, floor_drop)
         base = np.empty_like(self.mesh.vertices)
         put_rows(base, self.sponsors, targets)
         motion = self.blend.motion(targets - self._rest_sponsors, len(self.free))

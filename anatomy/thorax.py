@@ -239,6 +239,7 @@ class Thorax:
         rest = {i: o.vertices for i, o in self.organs.items()}
         self.lungs = LungCoupler(self.organs, self._wall, self._wall.stack(rest), self._floor,
                                  self._floor.stack(rest), self.organs["heart"], self._lung_material, BINDING_REACH_M)
+        self.diaphragm.hold_piston_near(self.lungs.held_costal_points(self.diaphragm.PISTON_DESCENT_M))
         # The lungs read only the wall vertices their bindings and glide paths touch; posing just those
         # spares most of the ribs' vertices every frame, and the rest stay NaN so a stray read fails loudly.
         needed = self.lungs.wall_rows
@@ -622,7 +623,11 @@ class Thorax:
         for organ_id, (rows, local) in self._wall_soft_rows.items():
             wall[rows] = deformable[organ_id][local]
         floor = np.vstack([deformable["diaphragm"], deformable["heart"]])
-        guards["lungs"].step(wall, floor, [p for p in presses if p.organ_id != "diaphragm"])
+        drop = None
+        if cone is not tendon:
+            # The floor space holds the diaphragm and then the heart, which takes no piston of its own.
+            drop = np.concatenate([self.diaphragm.piston_drop(tendon, cone), np.zeros(len(deformable["heart"]))])
+        guards["lungs"].step(wall, floor, [p for p in presses if p.organ_id != "diaphragm"], drop)
         deformable.update(guards["lungs"].positions())
         self._carried_heart = deformable["heart"]
         pressing, below = self._pressing_points(rib_fraction, descent_left_m, descent_right_m, poses, deformable)

@@ -88,11 +88,33 @@ def test_a_deep_breath_moves_the_tendon_more_than_5_cm(thorax):
 
 def test_a_deep_breath_takes_more_volume_as_the_dome_descends_as_a_piston(thorax):
     # Bent about its margin as a cone all the way, the diaphragm left a held 3 L breath at 2,102 ml, with the
-    # domes at their 100 mm limit; for 30 mm of a deep breath the dome proper now descends as a piston.
+    # domes at their 100 mm limit; for 30 mm of a deep breath the dome proper now descends as a piston
+    # (2,324 ml while the lungs' costal band stayed bound where it was and the piston was tapered over
+    # 5-30 mm from it; 2,397 ml with the band sliding down the wall and the taper over 4-18 mm).
     thorax.set_pattern("deep")
     thorax.set_inspiration(3000.0 / thorax.pattern.volumes.ic_ml)
-    assert lung_volume_ml(thorax) - thorax.readouts()["model_frc_volume_ml"] >= 2250.0
+    assert lung_volume_ml(thorax) - thorax.readouts()["model_frc_volume_ml"] >= 2360.0
     thorax.set_pattern("quiet")
+
+
+def test_the_piston_is_held_back_by_the_lungs_costal_vertices_that_cannot_slide_down(thorax):
+    lungs, coupler = thorax.lungs, thorax.diaphragm
+    glide = lungs.glide
+    held = lungs.held_costal_points(coupler.PISTON_DESCENT_M)
+    short = glide.down.longest * glide.step_m < lungs.HELD_SHARE * glide.taper * coupler.PISTON_DESCENT_M
+    assert 0 < len(held) == short.sum() < len(glide.rows) / 2
+    np.testing.assert_array_equal(held, lungs.mesh.vertices[glide.rows[short]])
+    # None of the piston within 5 mm of them, all of the rest's share past 20 mm, linearly between.
+    low, high = coupler.PISTON_HELD_M
+    rest = thorax.organs["diaphragm"].vertices[coupler.free]
+    distance = np.linalg.norm(rest[:, None, :] - held[None, :, :], axis=2).min(axis=1)
+    near = distance < high
+    assert near.sum() > 20 and (coupler._unheld_share[near] > 0.5).sum() > 10
+    np.testing.assert_allclose(coupler._piston_share,
+                               coupler._unheld_share * np.clip((distance - low) / (high - low), 0.0, 1.0),
+                               rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match=r"points: expected finite \(N, 3\) positions, got shape \(3,\)"):
+        coupler.hold_piston_near(np.zeros(3))
 
 
 def test_past_the_cone_the_dome_proper_descends_with_the_tendon(thorax):
@@ -183,17 +205,23 @@ def test_the_cartilages_and_intercostal_sheets_never_fold_from_residual_volume_t
     thorax.set_pattern("quiet")
 
 
-def test_below_frc_the_lungs_lower_faces_glide_up_the_pleura_and_above_it_they_hold(thorax):
+def test_below_frc_the_lungs_lower_faces_glide_up_the_pleura_and_in_a_deep_breath_down_it(thorax):
     # The dome rises past the sinking wall on expiration: the band above the lung's base slides up, most
-    # at the base; on inspiration the dome falls away and the bound pose already fits.
+    # at the base. On inspiration the dome falls away and the bound pose already fits, until the dome
+    # proper sinks as a piston: then the band slides down the wall with it, as far as its paths go.
     glide = thorax.lungs.glide
     thorax.set_inspiration(-0.2)
     rise = thorax.lungs.last_glide
     assert (rise > 0).all() and rise.max() > 0.015
     lowest = glide.taper > 0.9
     assert rise[lowest].mean() > 2 * rise[glide.taper < 0.3].mean()
-    thorax.set_inspiration(0.3)
-    assert (thorax.lungs.last_glide == 0).all()
+    thorax.set_inspiration(0.1)
+    assert (thorax.lungs.last_glide == 0).all(), "within the cone's stretch nothing slides"
+    thorax.set_inspiration(0.857)
+    slide = thorax.lungs.last_glide
+    assert (slide <= 0).all() and slide.min() < -0.01
+    assert (-slide <= glide.down.longest * glide.step_m + 1e-12).all()
+    assert -slide[lowest].mean() > 2 * -slide[glide.taper < 0.3].mean()
     thorax.set_pattern("quiet")
 
 
