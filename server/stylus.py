@@ -345,7 +345,8 @@ class StylusDesk:
                 contact = self.loop.contact(slot)
                 key = f"stylus-{session_id}"
                 if contact.touching and contact.organ_id in DENTABLE_IDS:
-                    self._queue_dent(key, (contact.organ_id, contact.proxy, contact.tip - contact.proxy))
+                    self._queue_dent(key, (contact.organ_id, contact.proxy, contact.tip - contact.proxy),
+                                     (session_id, stroke))
                 else:
                     self._queue_dent(key, None)
         self._update_stats(now)
@@ -372,8 +373,14 @@ class StylusDesk:
 
     # --- dents (their own thread) ------------------------------------------------------------
 
-    def _queue_dent(self, key: str, dent) -> None:
+    def _queue_dent(self, key: str, dent, stroke: tuple[int, object] | None = None) -> None:
+        """Queue a press (``dent``) or a lift (None) for the sender; a press for ``stroke`` (session id and
+        stroke) only while that stroke is still going."""
         with self._lock:
+            # A browser that lets go between a tick's look at its stroke and the tick's dent has its lift
+            # queued first: the late dent would replace the lift, and the lung stay dented for good.
+            if stroke is not None and self._strokes.get(stroke[0]) is not stroke[1]:
+                return
             # A lift matters only for a press sent or still waiting; a presenter's stroke that touches
             # nothing dentable would otherwise wake the sender every tick for nothing.
             if dent is None and key not in self._pressed and self._dents.get(key) is None:

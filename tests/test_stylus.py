@@ -125,6 +125,31 @@ def test_a_lift_queued_while_its_press_is_still_being_sent_is_not_dropped(desk, 
     assert eventually(lambda: (sim._step(), sim.bus.latest().undented == {})[1], 10.0)
 
 
+def test_a_stroke_ended_while_a_tick_reads_its_contact_leaves_no_dent(desk, monkeypatch):
+    # Under load the browser's release came between a tick's look at the stroke and its dent: the lift
+    # was queued first, the tick's dent replaced it, and the lung stayed dented for good.
+    show_only(desk, "lung_R")
+    hit = lateral_hit(desk)
+    assert desk.begin(7, hit, depth_mm=8.0, dents=True)
+    stroke_for(desk, 7, 0.8)
+    sim = desk.sim
+    assert eventually(lambda: (sim._step(), "lung_R" in sim.bus.latest().undented)[1], 10.0)
+    contact = desk.loop.contact
+
+    def released_meanwhile(slot):
+        desk.end(7)
+        return contact(slot)
+
+    monkeypatch.setattr(desk.loop, "contact", released_meanwhile)
+    desk.tick()
+    monkeypatch.setattr(desk.loop, "contact", contact)
+    assert not desk.stroking(7)
+    assert eventually(lambda: (sim._step(), sim.bus.latest().undented == {})[1], 10.0)
+    time.sleep(0.3)  # the sender's next batches: nothing presses the lung again
+    sim._step()
+    assert sim.bus.latest().undented == {}
+
+
 def test_a_stroke_whose_first_tick_comes_late_still_meets_the_surface(desk):
     # A busy machine: the first tick after begin() comes after the whole press ramp. The tip must still
     # come in from above the surface, or the loop's proxy starts inside the lung and never touches it.
