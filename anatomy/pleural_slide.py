@@ -50,7 +50,7 @@ class WallPaths:
     points: np.ndarray
     """(B, K, 3) rest-space samples; the first is the vertex's rest position."""
     longest: np.ndarray
-    """(B,) the farthest a vertex may slide, in steps (a path ends where it leaves the wall)."""
+    """(B,) the farthest a vertex may slide, in steps (where its path leaves the wall, or is cut)."""
     corners: np.ndarray
     """(B, K, 3) each sample's wall triangle; ``weights`` and ``offset`` complete the binding."""
     weights: np.ndarray
@@ -150,8 +150,9 @@ class PleuralSlide:
         """Move the band's rows of ``base`` (the carrier pose, every row already at its bound place) along
         their paths; returns the (B,) slides in metres, positive up. A vertex slides up by the rise of its
         diaphragmatic source relative to it (as the dome falls the recess opens and the bound pose already
-        fits), or down by ``drop`` (B,), its source's piston descent, whichever is more (the dome proper sinking past the
-        lung's bound costal face, which would otherwise be sheared against the base), each tapered."""
+        fits), or down by ``drop`` (B,), its source's piston descent (the dome proper sinking past the
+        lung's bound costal face, which would otherwise be sheared against the base), whichever is more,
+        each tapered."""
         if base.shape != rest.shape or base.ndim != 2 or base.shape[1] != 3:
             raise ValueError(f"base: expected shape {rest.shape} like rest, got {base.shape}")
         if not base.flags.c_contiguous or base.dtype != np.float64:
@@ -178,9 +179,9 @@ class PleuralSlide:
 def _glide(base, rest, rows, source, taper, drop, step, up_longest, up_corners, up_weights, up_offset,
            down_longest, down_corners, down_weights, down_offset, wall, slide_out):
     """Each band row: its slide (up by the tapered rise of its source relative to it or down by the
-    tapered drop, whichever is more, within its path) and its place between the two path samples around that slide, where
-    the wall now carries them. Rows and sources are disjoint, so each row reads only its own and its
-    source's pose."""
+    tapered drop, whichever is more, within its path) and its place between the two path samples around
+    that slide, where the wall now carries them. Rows and sources are disjoint, so each row reads only its
+    own and its source's pose."""
     last = up_corners.shape[1] - 2
     here = np.empty((2, 3))
     for i in range(rows.shape[0]):

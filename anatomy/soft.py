@@ -651,8 +651,8 @@ class LungCoupler:
     base, a band of the costal face glides up the pleura as the dome rises (:class:`PleuralSlide`), out
     of the costophrenic recess, and down it as the dome proper sinks as a piston. What lies between (the
     borders, a band around the face on the heart, the lowest strip of the mediastinal face) is carried by
-    the harmonic blend of the sponsors' motion (:class:`HarmonicBlend`); ChainMail measures from that carrier, so a stylus dent stays within the
-    lung's limits and relaxes back to it."""
+    the harmonic blend of the sponsors' motion (:class:`HarmonicBlend`); ChainMail measures from that
+    carrier, so a stylus dent stays within the lung's limits and relaxes back to it."""
 
     #: The lowest strip of each mediastinal face (above the lung's diaphragmatic face) is left free.
     SLIDING_STRIP_M = 0.04

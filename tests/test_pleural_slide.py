@@ -216,7 +216,8 @@ def test_paths_down_shorten_gradually_from_one_vertex_to_the_next(scene, gapped)
     inside = np.array([int(a) in at and int(b) in at for a, b in edges])
     a = np.array([at[int(v)] for v in edges[inside, 0]])
     b = np.array([at[int(v)] for v in edges[inside, 1]])
-    allowance = pleural_slide.DOWN_GROWTH * np.linalg.norm(rest[edges[inside, 0]] - rest[edges[inside, 1]], axis=1) / STEP
+    length = np.linalg.norm(rest[edges[inside, 0]] - rest[edges[inside, 1]], axis=1)
+    allowance = pleural_slide.DOWN_GROWTH * length / STEP
     assert (np.abs(longest[a] - longest[b]) <= allowance + 1).all()
     # Later samples repeat each path's end, as for the paths up.
     for k in range(glide.down.points.shape[1]):
