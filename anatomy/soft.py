@@ -449,9 +449,8 @@ class DiaphragmCoupler:
             raise ValueError(f"points: expected finite (N, 3) positions, got shape {points.shape}")
         self._piston_share = self._unheld_share
         if len(points) and len(self.free):
-            distance = cKDTree(points).query(self.organ.vertices[self.free])[0]
-            low, high = self.PISTON_HELD_M
-            self._piston_share = self._unheld_share * np.clip((distance - low) / (high - low), 0.0, 1.0)
+            self._piston_share = self._unheld_share * _away_from(points, self.organ.vertices[self.free],
+                                                                 self.PISTON_HELD_M)
 
     def _piston_fields(self, organ: Organ, organs: Mapping[str, Organ]) -> tuple[np.ndarray, np.ndarray]:
         """(free,) the share of the dome's piston descent each free vertex takes, and (free,) how much of the
@@ -479,15 +478,12 @@ class DiaphragmCoupler:
         costal = [organs[i].vertices[organs[i].vertex_sets["costal"]] for i in ("lung_L", "lung_R")
                   if i in organs and "costal" in organs[i].vertex_sets]
         if costal:
-            from_costal = cKDTree(np.vstack(costal)).query(organ.vertices[free])[0]
-            low, high = self.PISTON_INSET_M
-            share[free] *= np.clip((from_costal - low) / (high - low), 0.0, 1.0)
+            share[free] *= _away_from(np.vstack(costal), organ.vertices[free], self.PISTON_INSET_M)
         crura = [indices for carrier, indices, _ in self.groups if organs[carrier].group == "spine"]
         if crura:
             tendon_weight = self.blend.group_weight(0)
-            from_crura = cKDTree(organ.vertices[np.concatenate(crura)]).query(organ.vertices[free])[0]
-            low, high = self.PISTON_CRURA_M
-            piston_like = np.clip((from_crura - low) / (high - low), 0.0, 1.0)
+            piston_like = _away_from(organ.vertices[np.concatenate(crura)], organ.vertices[free],
+                                     self.PISTON_CRURA_M)
             share[free] = piston_like * share[free] + (1.0 - piston_like) * tendon_weight
         near, far = self.PISTON_SWING_M
         distance = cKDTree(organ.vertices[self.tendon]).query(organ.vertices[free])[0]
@@ -814,6 +810,14 @@ class LungCoupler:
 
     def positions(self) -> dict[str, np.ndarray]:
         return self.mesh.split(self.body.positions)
+
+
+def _away_from(points: np.ndarray, at: np.ndarray, distances_m: tuple[float, float]) -> np.ndarray:
+    """(len(at),) 0 within the first of ``distances_m`` of the nearest of ``points``, 1 past the second,
+    linear between: how much of the piston a vertex takes beside what holds it back."""
+    distance = cKDTree(points).query(at)[0]
+    low, high = distances_m
+    return np.clip((distance - low) / (high - low), 0.0, 1.0)
 
 
 def _surface_follower(points: np.ndarray, carrier: Organ) -> SurfaceBinding:
